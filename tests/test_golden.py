@@ -108,6 +108,14 @@ def test_a_fixed_seed_run_is_bit_for_bit_the_pinned_one(tmp_path: Path, case: st
     assert run_digest(tmp_path, case) == GOLDEN[case]
 
 
+@pytest.mark.parametrize("case", ["ideal", "noisy"])
+def test_indexed_runs_of_puts_give_the_same_run(tmp_path: Path, case: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    # Every PUT lane indexed (Packet.puts), however short: the bulk receive path meets conflicts,
+    # custom rules, removals and queries, and must give the same run bit for bit.
+    monkeypatch.setattr("swarmrt.runtime.outbox.RUN_MIN", 1)
+    assert run_digest(tmp_path, case) == GOLDEN[case]
+
+
 def _typed(value):
     """A value with the type of every part spelled out, so equal means equal to the last type."""
     if isinstance(value, tuple):

@@ -140,9 +140,10 @@ class LockstepSim:
         stepping = np.flatnonzero(self._next_at == point)
         packets: dict[int, bytes | None] = {}
         commands = {}
-        for i in stepping.tolist():
+        clock = self.clocks.clock
+        for i, k in zip(stepping.tolist(), self._next_k[stepping].tolist()):
             runtime = self.runtimes[i]
-            packet, command = runtime.step(self.clocks.clock(i, int(self._next_k[i])), inboxes[i], world.sensors(runtime.id))
+            packet, command = runtime.step(clock(i, k), inboxes[i], world.sensors(runtime.id))
             packets[i] = packet
             commands[runtime.id] = command
             if runtime.failure is not None and runtime.id not in self._reported_failures:

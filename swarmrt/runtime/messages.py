@@ -83,6 +83,21 @@ KIND_OF: dict[type, Kind] = {
 }
 
 
+class PutRun(NamedTuple):
+    """Consecutive PUTs of one stigmergy in a packet its sender built: messages[start:start + len(keys)].
+
+    Each PUT's key, its timestamp, and the entry (value, timestamp, writer, origin_time) the
+    sender holds: one object that every robot storing it shares, so that a receiver tells
+    the copies it already holds in bulk (`RobotRuntime._process`).
+    """
+
+    vid: int
+    start: int
+    keys: tuple[int | str, ...]
+    timestamps: tuple[int, ...]
+    entries: tuple[tuple, ...]
+
+
 class Packet(NamedTuple):
     sender: int
     seq: int
@@ -91,6 +106,8 @@ class Packet(NamedTuple):
     # Each message's wire bytes, when the packet was built by its sender rather than decoded
     # (lockstep): a relay then sends those bytes on instead of encoding the message again.
     encoded: tuple[bytes, ...] | None = None
+    # Its PUTs, when built by its sender (then they are consecutive: the out-queue's PUT lane).
+    puts: tuple[PutRun, ...] | None = None
 
 
 class MalformedPacket(ValueError):

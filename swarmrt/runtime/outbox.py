@@ -8,19 +8,28 @@ latest value travels and the queue stays as long as the number of keys.
 
 Every message is queued as its receivers will decode it (values frozen, plain
 types), so `pack` can also hand a host that delivers in-process (lockstep) the
-decoded packet without decoding it: `Outbox.sent` holds it after each `pack`.
+decoded packet without decoding it: `Outbox.sent` holds it after each `pack`, with
+an index of its PUTs (`Packet.puts`: keys, timestamps and the sender's entries) that
+lets each receiver skip the copies it already holds in bulk.
 """
 
 from __future__ import annotations
 
 import itertools
 from collections.abc import Hashable
+from operator import itemgetter
+from typing import Any
 
-from swarmrt.runtime.messages import HEADER_RESERVE, KIND_OF, Kind, Message, Packet, encode_packet, packer
+from swarmrt.runtime.messages import HEADER_RESERVE, KIND_OF, Kind, Message, Packet, PutRun, StigPut, encode_packet, packer
 
 
 _LANE_OF = {kind: int(lane) for kind, lane in KIND_OF.items()}  # plain ints index the lanes fastest
 _pack = packer.pack
+_PUT_LANE = int(Kind.STIG_PUT)
+_first, _second, _third, _fourth = itemgetter(0), itemgetter(1), itemgetter(2), itemgetter(3)
+# Fewer PUTs than this go without a `Packet.puts` index: receivers check so few one by one
+# faster than they would set up the check of a run (measured: about even at 10 to 15 PUTs).
+RUN_MIN = 16
 
 
 class MessageTooLarge(ValueError):
@@ -31,17 +40,19 @@ class Outbox:
     def __init__(self, packet_bytes: int) -> None:
         self.packet_bytes = packet_bytes
         self.max_message_bytes = packet_bytes - HEADER_RESERVE
-        self._lanes: list[dict[Hashable, tuple[bytes, Message]]] = [{} for _ in Kind]
+        # Per lane: key -> (bytes, message, entry); entry is a PUT's stored entry, else None.
+        self._lanes: list[dict[Hashable, tuple[bytes, Message, Any]]] = [{} for _ in Kind]
         self.sent: Packet | None = None
         self._lane_of: dict[Hashable, int] = {}
         self._serial = itertools.count()
 
-    def push(self, message: Message, replaces: Hashable | None = None, encoded: bytes | None = None) -> int:
+    def push(self, message: Message, replaces: Hashable | None = None, encoded: bytes | None = None, entry: Any = None) -> int:
         """Queue `message`; with `replaces`, drop any waiting message queued under the same key.
 
         `message` must be what a receiver decodes from its bytes (`encoded`, when already
-        known). Returns the encoded size. Raises MessageTooLarge (the message can never
-        be sent) or messages.UnsendableValue; nothing is queued then.
+        known); `entry`, for a PUT, the entry its sender stores from it (handed on in
+        `Packet.puts`). Returns the encoded size. Raises MessageTooLarge (the message can
+        never be sent) or messages.UnsendableValue; nothing is queued then.
         """
         lane = _LANE_OF[type(message)]
         if encoded is None:
@@ -59,7 +70,7 @@ class Outbox:
                 if previous_lane is not None:
                     del self._lanes[previous_lane][replaces]
                 self._lane_of[replaces] = lane
-        self._lanes[lane][replaces] = (encoded, message)
+        self._lanes[lane][replaces] = (encoded, message, entry)
         return len(encoded)
 
     def __len__(self) -> int:
@@ -70,19 +81,43 @@ class Outbox:
         room = self.packet_bytes - HEADER_RESERVE
         chosen: list[bytes] = []
         messages: list[Message] = []
-        for lane in self._lanes:
+        puts = None
+        for lane_number, lane in enumerate(self._lanes):
+            if not lane:
+                continue
             taken = []
-            for key, (encoded, message) in lane.items():
+            for key, (encoded, message, _entry) in lane.items():
                 if len(encoded) > room:
                     break
                 room -= len(encoded)
                 chosen.append(encoded)
                 messages.append(message)
                 taken.append(key)
+            if lane_number == _PUT_LANE and len(taken) >= RUN_MIN:
+                puts = _put_runs(len(messages) - len(taken), [lane[key] for key in taken])
             for key in taken:
                 del lane[key]
                 self._lane_of.pop(key, None)
             if lane:
                 break  # strict priority: a waiting message is not overtaken by a lower lane
-        self.sent = Packet(sender, seq, float(send_time), tuple(messages), tuple(chosen))
+        self.sent = Packet(sender, seq, float(send_time), tuple(messages), tuple(chosen), puts)
         return encode_packet(sender, seq, send_time, chosen)
+
+
+def _put_runs(start: int, items: list[tuple[bytes, StigPut, Any]]) -> tuple[PutRun, ...] | None:
+    """The PUTs `items` (taken into a packet at `start`) as runs of one stigmergy each; None if an entry is unknown."""
+    entries = tuple(map(_third, items))
+    if None in entries:
+        return None
+    puts = tuple(map(_second, items))
+    vids = list(map(_first, puts))
+    if vids.count(vids[0]) == len(vids):  # the usual case: one stigmergy
+        return (PutRun(vids[0], start, tuple(map(_second, puts)), tuple(map(_fourth, puts)), entries),)
+    runs = []
+    begin = 0
+    for end in range(1, len(puts) + 1):
+        if end == len(puts) or vids[end] != vids[begin]:
+            chunk = puts[begin:end]
+            runs.append(PutRun(vids[begin], start + begin, tuple(map(_second, chunk)), tuple(map(_fourth, chunk)), entries[begin:end]))
+            begin = end
+    return tuple(runs)

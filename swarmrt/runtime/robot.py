@@ -141,15 +141,18 @@ class RobotRuntime:
 
     # -- services for the script's handles -------------------------------------
 
-    def send(self, message: Message, replaces: Any = None, best_effort: bool = False, encoded: bytes | None = None) -> None:
+    def send(
+        self, message: Message, replaces: Any = None, best_effort: bool = False, encoded: bytes | None = None, entry: Any = None
+    ) -> None:
         """Queue a message; an oversize or unsendable one raises, or with best_effort is dropped and counted.
 
         Calls a script made are not best effort (the error names the call); relays are. The
         message must be what its receivers decode (frozen values, plain types); `encoded` its
-        bytes when known (a relay of a message that came with them).
+        bytes when known (a relay of a message that came with them); `entry`, for a PUT, the
+        stigmergy entry this robot holds for it.
         """
         try:
-            self.outbox.push(message, replaces, encoded)
+            self.outbox.push(message, replaces, encoded, entry)
         except (MessageTooLarge, UnsendableValue):
             if not best_effort:
                 raise
@@ -195,34 +198,52 @@ class RobotRuntime:
             table[delivery.sender] = _new_tuple(Neighbor, delivery[:3])  # (sender, distance, azimuth)
             accepted.append((delivery.sender, packet))
         self.neighbors.rebuild(table)
-        stigmergies = self.stigmergies
         messages_received = 0
         for sender, packet in accepted:
             messages = packet.messages
             messages_received += len(messages)
-            for message, encoded in zip(messages, packet.encoded or _NOT_ENCODED * len(messages)):
-                kind = type(message)
-                if kind is StigPut:
-                    vid, key, _value, timestamp, writer, _origin_time = message
-                    stigmergy = stigmergies.get(vid)
-                    if stigmergy is None:
-                        stigmergy = self.stigmergy(vid)
-                    # Most PUTs are copies of what this robot has (Buzz floods every one on): an older
-                    # timestamp, or the same timestamp and writer, changes nothing and is skipped here.
-                    local = stigmergy.entries.get(key)
-                    if local is None or local[1] < timestamp or (local[1] == timestamp and local[2] != writer):
-                        stigmergy.receive_put(message, encoded)
-                elif kind is StigQuery:
-                    stigmergy = stigmergies.get(message.vid)
-                    if stigmergy is None:
-                        stigmergy = self.stigmergy(message.vid)
-                    stigmergy.receive_query(message)
-                elif kind is Broadcast:
-                    self.neighbors.deliver(message, sender)
-                else:
-                    self.swarms.receive(message, sender)
+            encoded = packet.encoded or _NOT_ENCODED * len(messages)
+            if packet.puts is None:
+                self._receive(sender, messages, encoded, 0, len(messages))
+                continue
+            done = 0
+            for run in packet.puts:
+                if done < run.start:
+                    self._receive(sender, messages, encoded, done, run.start)
+                stigmergy = self.stigmergies.get(run.vid)
+                if stigmergy is None:
+                    stigmergy = self.stigmergy(run.vid)
+                stigmergy.receive_run(run, messages, encoded)
+                done = run.start + len(run.keys)
+            if done < len(messages):
+                self._receive(sender, messages, encoded, done, len(messages))
         self.stats["packets_received"] += len(accepted)
         self.stats["messages_received"] += messages_received
+
+    def _receive(self, sender: int, messages: tuple[Message, ...], encoded: tuple, start: int, stop: int) -> None:
+        """Handle messages[start:stop] of one packet from `sender`, one by one, in order."""
+        stigmergies = self.stigmergies
+        for message, wire in zip(messages[start:stop], encoded[start:stop]):
+            kind = type(message)
+            if kind is StigPut:
+                vid, key, _value, timestamp, writer, _origin_time = message
+                stigmergy = stigmergies.get(vid)
+                if stigmergy is None:
+                    stigmergy = self.stigmergy(vid)
+                # Most PUTs are copies of what this robot has (Buzz floods every one on): an older
+                # timestamp, or the same timestamp and writer, changes nothing and is skipped here.
+                local = stigmergy.entries.get(key)
+                if local is None or local[1] < timestamp or (local[1] == timestamp and local[2] != writer):
+                    stigmergy.receive_put(message, wire)
+            elif kind is StigQuery:
+                stigmergy = stigmergies.get(message.vid)
+                if stigmergy is None:
+                    stigmergy = self.stigmergy(message.vid)
+                stigmergy.receive_query(message)
+            elif kind is Broadcast:
+                self.neighbors.deliver(message, sender)
+            else:
+                self.swarms.receive(message, sender)
 
 
 def _finite(name: str, value: float) -> float:

@@ -17,9 +17,13 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any, Callable, Iterator, NamedTuple
 
-from swarmrt.runtime.messages import MAX_TIMESTAMP, StigPut, StigQuery, freeze
+from itertools import compress, repeat
+from operator import and_, is_not, itemgetter, le
+
+from swarmrt.runtime.messages import MAX_TIMESTAMP, Message, PutRun, StigPut, StigQuery, freeze
 
 _new_tuple = tuple.__new__  # a named tuple from a tuple of exactly its fields
+_TIMESTAMP = itemgetter(1)
 
 if TYPE_CHECKING:
     from swarmrt.runtime.robot import RobotRuntime
@@ -36,6 +40,9 @@ class Entry(NamedTuple):
     timestamp: int
     writer: int
     origin_time: float
+
+
+_ABSENT = Entry(None, -1, -1, 0.0)  # held for a key never heard of, in `receive_run`
 
 
 class EntryInfo(NamedTuple):
@@ -121,14 +128,16 @@ class VirtualStigmergy:
     def entry(self, key: int | str) -> EntryInfo | None:
         """The full local entry with its age, without querying; None if unknown or removed."""
         entry = self.entries.get(key)
-        if entry is None or entry.value is None:
+        if entry is None or entry[0] is None:
             return None
-        return _new_tuple(EntryInfo, (*entry, self._host.time - entry.origin_time))
+        return _new_tuple(EntryInfo, entry + (self._host.time - entry[3],))
 
     def size(self) -> int:
         return self._present
 
     def keys(self) -> list[int | str]:
+        if self._present == len(self.entries):  # no removed keys
+            return list(self.entries)
         return [key for key, entry in self.entries.items() if entry.value is not None]
 
     def foreach(self, function: Callable[[int | str, Any, int], None]) -> None:
@@ -153,16 +162,43 @@ class VirtualStigmergy:
 
     # -- gossip handlers (called by the runtime for each received message) ---
 
-    def receive_put(self, message: StigPut, encoded: bytes | None = None) -> None:
-        """Handle a received PUT (`encoded`: its wire bytes, when they came with it)."""
-        # Hot path: most PUTs a robot hears are copies of what it already has.
+    def receive_put(self, message: StigPut, encoded: bytes | None = None, entry: Entry | None = None) -> None:
+        """Handle a received PUT (`encoded`: its wire bytes, `entry`: its sender's entry, when they came with it)."""
         key = message.key
         local = self.entries.get(key)
         if local is None or local.timestamp < message.timestamp:
-            self._store(key, _new_tuple(Entry, message[2:]), local)
-            self._host.send(message, replaces=(self.vid, key), best_effort=True, encoded=encoded)  # flood it on as it came
+            entry = entry or _new_tuple(Entry, message[2:])
+            self._store(key, entry, local)
+            self._host.send(message, replaces=(self.vid, key), best_effort=True, encoded=encoded, entry=entry)  # flood it on as it came
         elif local.timestamp == message.timestamp and local.writer != message.writer:
-            self._conflict(key, local, _new_tuple(Entry, message[2:]))
+            self._conflict(key, local, entry or _new_tuple(Entry, message[2:]))
+
+    def receive_run(self, run: PutRun, messages: tuple[Message, ...], encoded: tuple[bytes | None, ...]) -> None:
+        """Handle a run of PUTs of this stigmergy from a packet its sender built (`Packet.puts`).
+
+        The same as `receive_put` on each in order, without a Python step per copy: a PUT
+        changes nothing where this robot holds a newer timestamp or that very entry (entries
+        are shared along a relay chain), and all of those are found at once from what it held
+        when the run began. Handling a PUT changes only its own key (a run holds each key
+        once), unless it is a conflict, whose rules may write other keys: the rest of the run
+        is then handled one by one.
+        """
+        _vid, start, keys, timestamps, entries = run
+        stored = self.entries
+        held = list(map(stored.get, keys, repeat(_ABSENT)))
+        changing = map(and_, map(le, map(_TIMESTAMP, held), timestamps), map(is_not, held, entries))
+        send = self._host.send
+        for i in compress(range(len(keys)), changing):
+            local, entry, key = held[i], entries[i], keys[i]
+            if local[1] < entry[1]:  # newer (an unknown key is held as _ABSENT, timestamp -1): store and flood on
+                stored[key] = entry
+                self._present += (entry[0] is not None) - (local[0] is not None)
+                send(messages[start + i], (self.vid, key), True, encoded[start + i], entry)
+            elif local[2] != entry[2]:  # the same timestamp from another writer
+                self._conflict(key, local, entry)
+                for j in range(i + 1, len(keys)):
+                    self.receive_put(messages[start + j], encoded[start + j], entries[j])
+                return
 
     def receive_query(self, message: StigQuery) -> None:
         remote = Entry._make(message[2:6])
@@ -185,7 +221,7 @@ class VirtualStigmergy:
     # -- internals ------------------------------------------------------------
 
     def _send_put(self, key: int | str, entry: Entry, best_effort: bool = False) -> None:
-        self._host.send(StigPut(self.vid, key, *entry), replaces=(self.vid, key), best_effort=best_effort)
+        self._host.send(StigPut(self.vid, key, *entry), replaces=(self.vid, key), best_effort=best_effort, entry=entry)
 
     def _store(self, key: int | str, entry: Entry, replaced: Entry | None) -> None:
         """Set key's entry (replacing `replaced`, the current one or None) and keep the present-key count."""
