@@ -356,6 +356,33 @@ def test_a_world_frame_drive_needs_the_pose_and_stops_without_one(key_file, trac
         assert x == 0.0 and bridge.counters()["link_velocity_without_pose"] == 10
 
 
+def test_a_robot_that_falls_silent_is_a_fault_and_gives_no_readings_until_it_answers_again(key_file):
+    fleet = FakeKheperas([0], [0], p.load_key(key_file), poses=np.zeros((1, 3)))
+    stops = [threading.Event()]
+    threads = [threading.Thread(target=fleet.run, args=(stops[0],))]
+    threads[0].start()
+    bridge = KheperaBridge(0, f"127.0.0.1:{fleet.ports[0]}", key_file)
+    try:
+        bridge.start(10)
+        assert bridge.fault() is None and "proximity" in bridge.sensors()
+        stops[0].set()  # the robot dies: no more telemetry
+        threads[0].join(5)
+        assert wait_for(lambda: bridge.fault() is not None, timeout=10)
+        assert bridge.fault().startswith(f"no telemetry from the Khepera at 127.0.0.1:{fleet.ports[0]} for ")
+        assert bridge.sensors() == {}  # nothing to steer on
+        stops.append(threading.Event())  # it comes back, same agent session
+        threads.append(threading.Thread(target=fleet.run, args=(stops[1],)))
+        threads[1].start()
+        assert wait_for(lambda: bridge.fault() is None, timeout=10)
+        assert "proximity" in bridge.sensors() and bridge.counters()["link_silences"] == 1
+    finally:
+        bridge.close()
+        stops[-1].set()
+        for thread in threads:
+            thread.join(5)
+        fleet.close()
+
+
 def test_the_same_script_and_seed_command_the_same_wheels_on_pymunk_and_on_the_emulator(key_file):
     config = validate({"run": {"robots": 1, "seed": 5}, "world": {"kind": "pymunk"}})
     drive = DiffDrive.from_config(config)

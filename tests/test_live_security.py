@@ -8,7 +8,7 @@ import pytest
 from live_harness import packet, running_hub, wait_for
 
 from swarmrt.drivers.live import wire
-from swarmrt.drivers.live.security import access_control, hub_security
+from swarmrt.drivers.live.security import access_control, hub_security, launch_credentials
 from swarmrt.drivers.live.session import Keys, open_client
 
 KEYS = Keys("secure")
@@ -46,6 +46,16 @@ def test_a_spoofed_publish_is_not_delivered_but_the_robots_own_is(secure_hub):
     assert heard_by_1 == []
     assert hub.counters["packets_in"] == 1  # the spoofed packet never reached the hub
     assert hub._poses[1, 0] == pytest.approx(0.2)
+
+
+def test_a_launch_logs_each_service_in_as_its_own_role(tmp_path):
+    users = tmp_path / "users.txt"
+    users.write_text("robot0:p0\nobserver-lab:po\nmocap-optitrack:pm\nworld:pw\n")
+    picked = launch_credentials(users, 1, ["observer", "mocap"])
+    assert picked == {"robot0": ("robot0", "p0"), "observer": ("observer-lab", "po"), "mocap": ("mocap-optitrack", "pm")}
+    users.write_text("robot0:p0\nobserver:po\nworld:pw\n")
+    with pytest.raises(ValueError, match="needs users mocap$"):
+        launch_credentials(users, 1, ["observer", "world", "mocap"])
 
 
 def test_a_user_with_no_role_is_refused():

@@ -5,8 +5,10 @@ shared machine), so each claim is one run:
 - `test_a_mixed_swarm_runs_connectivity_with_tracked_poses`: 3 fake Kheperas (robots 0-2,
   in this test's process), the NatNet emulator driven by their true poses, 3 bridges, 2
   pymunk robots, the hub and the connectivity script for 30 s, recorded. Mid-run robot 1
-  goes untracked for 2 s, and later robot 2's emulator dies.
-- `test_a_sigkilled_launcher_leaves_every_real_robot_stopped`: kill -9 the launcher; the
+  goes untracked for 2 s, later robot 2's emulator dies, and then the capture stream
+  stops for 3.5 s (the real robots stand still) and resumes.
+- `test_a_sigkilled_launcher_leaves_every_real_robot_stopped`: a secure launch (every
+  process logged in as its role, motion capture as `mocap`); kill -9 the launcher; the
   robot processes die with it and the emulated robot's watchdog stops it.
 """
 
@@ -109,7 +111,8 @@ def _series(chunks, path: str, component: str) -> list[tuple[float, list]]:
 
 def test_a_mixed_swarm_runs_connectivity_with_tracked_poses(tmp_path, key_file, monkeypatch):
     monkeypatch.setattr(launcher_module, "STARTUP_BASE", 150.0)  # 9 processes importing numpy on a shared 2-core machine
-    duration, untrack_at, kill_at = 30.0, 8.0, 18.0
+    duration, untrack_at, kill_at, stream_stop, stream_resume = 30.0, 8.0, 18.0, 22.0, 25.5
+    still: dict[str, np.ndarray] = {}
     config = validate({
         "run": {"robots": 5, "duration": duration, "seed": 1},
         "world": {"kind": "pymunk", "layout": "explicit", "positions": START},
@@ -129,6 +132,13 @@ def test_a_mixed_swarm_runs_connectivity_with_tracked_poses(tmp_path, key_file, 
             fleet.motive.untrack(truth_name(1), 2.0)
             time.sleep(max(0.0, launch.epoch + kill_at - time.time()))
             fleet.kill(2)
+            time.sleep(max(0.0, launch.epoch + stream_stop - time.time()))
+            fleet.motive.stop_stream()
+            # Lost after the staleness time (0.5 s); then the scripts hold their robots still.
+            for label, at in (("from", stream_stop + 1.2), ("to", stream_resume - 0.2)):
+                time.sleep(max(0.0, launch.epoch + at - time.time()))
+                still[label] = np.vstack([fleet.fleets[r].poses() for r in (0, 1)])
+            fleet.motive.resume_stream()
         finally:
             runner.join(120)
         assert not runner.is_alive()
@@ -138,13 +148,24 @@ def test_a_mixed_swarm_runs_connectivity_with_tracked_poses(tmp_path, key_file, 
     # The true lambda2 is recorded from the tracked and simulated poses, all five robots most of the run.
     times, lambda2 = launch.recorder.series("lambda2")
     _, observed = launch.recorder.series("robots_observed")
-    assert len(lambda2) >= 0.8 * duration * config.run.rate and min(lambda2) > 0
+    assert len(lambda2) >= 0.8 * duration * config.run.rate and len(observed) == len(lambda2)
+    assert min(value for value, n in zip(lambda2, observed) if n == 5) > 0  # connected whenever all five are known
     untracked = [n for t, n in zip(times, observed) if untrack_at + 0.5 < t < untrack_at + 1.5]
     assert untracked and set(untracked) == {4}  # robot 1 withdrawn while untracked
-    assert observed[-1] == 5 and observed.count(5) >= 0.7 * len(observed)
-    events = [(robot, text) for _, robot, text in launch.recorder.events]
-    assert (1, "lost by motion capture: no range and bearing, no pose") in events
-    assert (1, "tracked by motion capture again") in events
+    assert observed[-1] == 5 and observed.count(5) >= 0.6 * len(observed)  # all tracked again at the end
+    events = [(t, robot, text) for t, robot, text in launch.recorder.events]
+    texts = [(robot, text) for _, robot, text in events]
+    assert (1, "lost by motion capture: no range and bearing, no pose") in texts
+    assert (1, "tracked by motion capture again") in texts
+    # Robot 2's emulator died: its robot process reported the silent robot, and the launcher logged it.
+    assert any(robot == 2 and text.startswith("body fault: no telemetry from the Khepera") and t > kill_at
+               for t, robot, text in events), events
+    assert summary["live_body_faults"] == [2]
+    # The stream stopped: reported, every real robot lost, standing still until it resumed, tracked again after.
+    assert any(robot is None and text == "the motion-capture stream stopped" and stream_stop < t < stream_resume
+               for t, robot, text in events), events
+    assert np.allclose(still["from"], still["to"], atol=1e-3), (still["from"], still["to"])
+    assert {robot for t, robot, text in events if text == "tracked by motion capture again" and t > stream_resume} >= {0, 1}
     # The real robots moved as their scripts commanded (the emulator's true poses), and so did the simulated ones.
     assert min(moved.values()) > 0.02, moved
     # The robots whose emulator lives went on to the end; robot 2's bridge saw its telemetry stop.
@@ -163,13 +184,16 @@ def test_a_mixed_swarm_runs_connectivity_with_tracked_poses(tmp_path, key_file, 
 
 def test_a_sigkilled_launcher_leaves_every_real_robot_stopped(tmp_path, key_file):
     robots = [0, 1]
+    users = tmp_path / "users.txt"  # no world user is needed: no robot is simulated
+    users.write_text("robot0:p0\nrobot1:p1\nobserver:po\nmocap:pm\n")
     config = {"run": {"robots": 2, "duration": 60.0}, "world": {"kind": "pymunk", "layout": "explicit", "positions": START[:2]},
               "params": {"epsilon": 0.1, "N": 2, "behavior": "disconnect", "k": 0.05}}
     with emulators(key_file, robots) as fleet:
         lab = lab_file(tmp_path, fleet, robots, [])
         run = write_toml(tmp_path / "run.toml", config)
         launcher = subprocess.Popen([sys.executable, "-m", "swarmrt.cli", "launch", "connectivity", "--config", str(run),
-                                     "--robots-file", str(lab), "--listen", f"tcp/127.0.0.1:{free_loopback_port()}"],
+                                     "--robots-file", str(lab), "--listen", f"tcp/127.0.0.1:{free_loopback_port()}",
+                                     "--secure", str(users)],
                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         try:
             commanded = lambda: all(fleet.fleets[r].session(r).owner != 0 for r in robots)

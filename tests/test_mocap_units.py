@@ -12,6 +12,7 @@ from swarmrt.config import ConfigError
 from swarmrt.drivers.live import wire
 from swarmrt.drivers.live.robots_file import load_robots_file
 from swarmrt.mocap import natnet_wire
+from swarmrt.mocap.capture import CaptureClock
 from swarmrt.mocap.config import load_mocap_config
 from swarmrt.mocap.frame import ArenaFrame, capture_position, quaternion_of_yaw
 from swarmrt.mocap.tracker import Tracker
@@ -126,6 +127,28 @@ def test_a_bad_robots_file_names_the_file_and_key(tmp_path, change, message):
     with pytest.raises(ConfigError, match=f"^{path}: ") as error:
         load_robots_file(path)
     assert message in str(error.value)
+
+
+def test_capture_times_take_out_the_delays_frames_do_not_share():
+    clock = CaptureClock(window=10.0)
+    epoch, shortest = 1_000.0, 0.002  # the capture system's time 0 on this machine's clock; the fastest transport
+    latency = [0.005, shortest] + [shortest + (0.050 if k % 7 == 0 else 0.001 * (k % 3)) for k in range(2, 600)]
+    captured = [clock.capture_time(k / 120, epoch + k / 120 + late) for k, late in enumerate(latency)]
+    assert captured[0] == pytest.approx(epoch + 0.005)  # one frame: all it knows is its arrival
+    # From the fastest frame on, every frame's capture time is exact up to the shared delay, however late it came.
+    assert max(abs(t - (epoch + k / 120 + shortest)) for k, t in enumerate(captured) if k >= 1) < 1e-9
+    assert all(t <= epoch + k / 120 + late + 1e-12 for k, (t, late) in enumerate(zip(captured, latency)))
+
+
+def test_the_capture_clock_follows_a_restart_and_a_drift():
+    clock = CaptureClock(window=1.0)
+    for k in range(240):
+        clock.capture_time(100 + k / 120, 5_000.0 + k / 120)
+    # The capture system restarted: its timestamps begin again at 0, on a new offset.
+    assert clock.capture_time(0.0, 5_010.0) == pytest.approx(5_010.0)
+    # The transport got 3 ms slower for good: after one window the old, faster frames no longer count.
+    times = [clock.capture_time(k / 120, 5_010.0 + k / 120 + 0.003) for k in range(1, 300)]
+    assert times[-1] == pytest.approx(5_010.0 + 299 / 120 + 0.003)
 
 
 def test_a_withdrawn_pose_is_not_a_pose():

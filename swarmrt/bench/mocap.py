@@ -5,7 +5,9 @@ through the `natnet` package); this process runs the emulator at 120 Hz and a Ze
 client of the hub subscribed to `pose/*`. A body's x coordinate is the time (s since
 the start) its frame was sent, so each pose received carries its own send time
 (float32 in NatNet: microseconds at these magnitudes). The latency includes the hub's
-hop to the subscribing client, which a robot process or viewer pays too.
+hop to the subscribing client, which a robot process or viewer pays too. The capture
+time each pose carries (`CaptureClock`) is compared with the same send time: its error
+is what the pose's time stamp is off by, not what it arrives late by.
 """
 
 from __future__ import annotations
@@ -32,11 +34,13 @@ def run(quick: bool = False) -> list[dict]:
     started = time.time()
     motions = {f"K{i:02d}": (lambda t, i=i: (t - started, 0.3 * i, 0.0)) for i in range(BODIES)}
     latencies: list[float] = []
+    stamp_errors: list[float] = []
 
     def on_pose(sample) -> None:
         pose = wire.decode_pose_update(sample.payload.to_bytes())
         if pose is not None:
             latencies.append(time.time() - (started + pose[0]))
+            stamp_errors.append(pose[3] - (started + pose[0]))
 
     with _hub({}, BODIES) as (endpoint, _), FakeMotive(motions) as motive, tempfile.TemporaryDirectory() as workdir:
         config = write_toml(Path(workdir) / "mocap.toml", {"mocap": {
@@ -51,10 +55,12 @@ def run(quick: bool = False) -> list[dict]:
                 while len(latencies) < 100 and time.monotonic() < deadline:  # warm up: processes start, handshake
                     time.sleep(0.1)
                 latencies.clear()
+                stamp_errors.clear()
                 frames = motive.counters.frames
                 time.sleep(seconds)
                 received, frames = len(latencies), motive.counters.frames - frames
                 measured = np.array(latencies[:received]) * 1000
+                errors = np.abs(np.array(stamp_errors[:received])) * 1000
         finally:
             mocap.kill()
             mocap.wait()
@@ -64,4 +70,6 @@ def run(quick: bool = False) -> list[dict]:
         _row("mocap_latency", BODIES, "median", float(np.median(measured)), "ms"),
         _row("mocap_latency", BODIES, "p99", float(np.percentile(measured, 99)), "ms", "< staleness (200 ms)"),
         _row("mocap_latency", BODIES, "poses_per_frame", received / max(frames, 1), "poses", f"{BODIES} (every body, every frame)"),
+        _row("mocap_capture_time", BODIES, "abs_error_median", float(np.median(errors)), "ms"),
+        _row("mocap_capture_time", BODIES, "abs_error_p99", float(np.percentile(errors, 99)), "ms", "< the latency's p99"),
     ]

@@ -7,6 +7,7 @@ robot process calls, in this order::
     body.command(command)    # every control step: the script's latest command
     body.sensors()           # every control step: the latest readings (a plain dict)
     body.counters()          # link quality and faults, summed into the robot's report
+    body.fault()             # every report: why the body cannot act now (a phrase), None while it can
     body.close()             # stop the robot and let go; safe to call twice, even after a failed start
 
 A simulated body lives in the world process (which owns the simulated time for
@@ -36,6 +37,8 @@ class Body(Protocol):
     def sensors(self) -> Sensors: ...
 
     def counters(self) -> dict[str, float]: ...
+
+    def fault(self) -> str | None: ...
 
     def close(self) -> None: ...
 

@@ -14,6 +14,13 @@ in the arena: the bridge uses `sensors()["pose"]`, which motion capture supplies
 through `set_pose`; without a pose it stops the robot and counts
 `link_velocity_without_pose`, because the odometry frame is not the arena frame.
 
+Silence. Telemetry comes at SEND_HZ; none for `SILENCE` s (the robot died, its battery
+or Wi-Fi failed) is a fault: `fault()` says so (the robot process reports it, the
+launcher logs an event), `link_silences` counts it, and `sensors()` gives nothing
+until telemetry flows again, so no script steers on readings from a dead robot.
+The bridge keeps sending; a robot that comes back within its agent's session is
+driven again, and `fault()` is None again.
+
 Safety. The bridge sends STOP from `start` until the script's first command, and
 again when the script has not commanded for `hold` seconds (a stuck step); `close`
 sends STOP until the robot acknowledges it stopped (or a few tries) before letting
@@ -71,6 +78,7 @@ HELLO_INTERVAL = 0.1  # s between HELLOs until one is answered
 DEFAULT_HOLD = 0.5  # s a script's command is repeated without a new one before the bridge stops the robot
 CLOSE_TIMEOUT = 1.0  # s of STOP commands at most at close, until one is acknowledged with the wheels at 0
 RTT_WINDOW = 200  # round trips the median is taken over
+SILENCE = 0.5  # s without telemetry before the robot counts as silent (25 missed datagrams; the watchdog is 0.3 s)
 
 # libkhepera's ring order (back-left, left, front-left, front, front-right, right, back-right, back)
 # index of each `khepera.IR_ANGLES` sensor (front, front-left, left, back-left, back, back-right,
@@ -180,13 +188,16 @@ class KheperaBridge:
         self._lock = threading.Lock()
         self._counters: Counter[str] = Counter(
             {f"{LINK}{name}": 0 for name in ("commands_sent", "telemetry_received", "rejected", "hellos_sent",
-                                              "sessions", "watchdog_trips", "held_stops", "velocity_without_pose")}
+                                              "sessions", "watchdog_trips", "held_stops", "velocity_without_pose",
+                                              "silences")}
         )
         self._rejected_by: Counter[str] = Counter()
         self._units: tuple[int, int] = (0, 0)  # what is being sent
         self._commanded_at = -math.inf  # monotonic time of the script's last command()
         self._scripted = False  # the script has commanded at least once
         self._telemetry: proto.Telemetry | None = None
+        self._heard_at = -math.inf  # monotonic time of the last telemetry
+        self._silent = False
         self._stream = threading.Event()  # stream telemetry (not a HELLO reply) has arrived
         self._refused_hello: str | None = None
         self._sent_at: dict[int, float] = {}  # seq -> send time, of commands not acknowledged yet
@@ -238,7 +249,7 @@ class KheperaBridge:
     def sensors(self) -> Sensors:
         with self._lock:
             telemetry, odometry, pose = self._telemetry, self._odometry[0], self._pose
-        if telemetry is None:
+        if telemetry is None or self._check_silence():
             return {}
         values = readings(telemetry)
         values["odometry"] = tuple(float(v) for v in odometry)
@@ -264,6 +275,22 @@ class KheperaBridge:
                 # max(0, ...): an agent that restarted counts from 0 again
                 values[f"{LINK}robot_refused"] = max(0, sum(getattr(now, n) - getattr(first, n) for n in refused))
         return values
+
+    def fault(self) -> str | None:
+        """None while telemetry flows; once the robot has been silent for SILENCE s, the reason."""
+        if not self._check_silence():
+            return None
+        host, port = self.address
+        return f"no telemetry from the Khepera at {host}:{port} for {time.monotonic() - self._heard_at:.1f} s"
+
+    def _check_silence(self) -> bool:
+        """Is the robot silent now (after start)? Counts each new silence."""
+        with self._lock:
+            silent = self._stream.is_set() and time.monotonic() - self._heard_at > SILENCE
+            if silent and not self._silent:
+                self._counters[f"{LINK}silences"] += 1
+            self._silent = silent
+        return silent
 
     def close(self) -> None:
         """Stop the robot (STOP until it is acknowledged at zero speed, at most CLOSE_TIMEOUT) and let go; idempotent."""
@@ -372,6 +399,7 @@ class KheperaBridge:
             return
         with self._lock:
             self._counters[f"{LINK}telemetry_received"] += 1
+            self._heard_at = now
             if proto.Flags.HELLO_REPLY in telemetry.flags:
                 self._counters[f"{LINK}sessions"] += 1
                 if proto.Flags.OWNED_BY_OTHER in telemetry.flags:

@@ -1,7 +1,9 @@
 """Capture clients: each turns a motion-capture stream into observations of named rigid bodies.
 
 An observation is (rigid-body name, arena pose (x, y, yaw) or None when the system
-says the body is not tracked, arrival time). Clients run in their own threads and
+says the body is not tracked, capture time on this machine's clock: the frame's own
+capture timestamp mapped by `CaptureClock` where the stream has one, else the arrival
+time). Clients run in their own threads and
 never block their owner: a stream that stops simply yields nothing, and the owner's
 `swarmrt.mocap.tracker.Tracker` declares its bodies stale. A body the system leaves
 out of a frame is likewise only seen as stale.
@@ -15,6 +17,7 @@ from __future__ import annotations
 import socket
 import threading
 import time
+from collections import deque
 from typing import Callable, Protocol
 
 from swarmrt.bodies import pose_stream
@@ -24,6 +27,8 @@ from swarmrt.mocap.frame import ArenaFrame
 Observe = Callable[[str, "tuple[float, float, float] | None", float], None]
 # How often a client without its rigid-body list asks for it again (Motive may start after us).
 MODELDEF_RETRY = 1.0
+# Seconds of frames the capture clock's offset is the minimum over (it follows a slow drift of the two clocks).
+CLOCK_WINDOW = 10.0
 
 
 class Capture(Protocol):
@@ -32,6 +37,36 @@ class Capture(Protocol):
     def counters(self) -> dict[str, int]: ...
 
     def close(self) -> None: ...
+
+
+class CaptureClock:
+    """Maps a capture system's frame timestamps (s since it started) onto this machine's clock.
+
+    offset = the least (arrival - timestamp) over the last `window` s of frames: the frame
+    that came fastest bounds how early every other was captured, so a frame held up by the
+    network or the OS keeps its true capture time instead of its late arrival. What every
+    frame shares (Motive's processing, the shortest transport) cannot be seen from here and
+    stays in the offset; capture times are therefore never later than arrivals. A timestamp
+    going backwards (the capture system restarted) starts the window afresh.
+    """
+
+    def __init__(self, window: float = CLOCK_WINDOW) -> None:
+        self.window = window
+        self._offsets: deque[tuple[float, float]] = deque()  # (arrival, offset), offsets increasing
+        self._last_timestamp = -float("inf")
+
+    def capture_time(self, timestamp: float, arrived: float) -> float:
+        """This machine's time (epoch s) at which the frame stamped `timestamp` was captured."""
+        if timestamp < self._last_timestamp:
+            self._offsets.clear()
+        self._last_timestamp = timestamp
+        offset = arrived - timestamp
+        while self._offsets and self._offsets[-1][1] >= offset:
+            self._offsets.pop()  # never the minimum again: a newer frame came at least as fast
+        self._offsets.append((arrived, offset))
+        while self._offsets[0][0] < arrived - self.window:
+            self._offsets.popleft()
+        return timestamp + self._offsets[0][1]
 
 
 def make_capture(config: MocapConfig, observe: Observe, on_error: Callable[[str], None]) -> Capture:
@@ -48,6 +83,7 @@ class NatNetCapture:
     def __init__(self, source: NatNetSource, frame: ArenaFrame, observe: Observe, on_error: Callable[[str], None]) -> None:
         self.source, self.frame, self._observe, self._on_error = source, frame, observe, on_error
         self._names: dict[int, str] = {}
+        self._clock = CaptureClock()
         self._closed = threading.Event()
         self._thread = threading.Thread(target=self._run, name="natnet-client", daemon=True)
         self._counters = {"frames": 0, "connects": 0, "connect_timeouts": 0, "unnamed_bodies": 0}
@@ -91,7 +127,7 @@ class NatNetCapture:
         self._names = {body.id_num: body.name for body in descriptions.rigid_bodies}
 
     def _on_frame(self, frame) -> None:
-        arrived = time.time()
+        captured = self._clock.capture_time(frame.suffix.timestamp, time.time())
         self._counters["frames"] += 1
         for body in frame.rigid_bodies:
             name = self._names.get(body.id_num)
@@ -104,7 +140,7 @@ class NatNetCapture:
                     pose = self.frame.rigid_body(body.pos, body.rot, self.source.up_axis)
                 except ValueError:
                     pose = None  # a zero quaternion: no orientation, treat as untracked
-            self._observe(name, pose, arrived)
+            self._observe(name, pose, captured)
 
 
 def _unicast_client(source: NatNetSource):

@@ -197,6 +197,8 @@ class Launch:
         self._status_written = -STATUS_FILE_PERIOD
         self.observer = Observer(config, self.keys)
         self._tracked = set(self.real)  # real robots motion capture tracked at the last look
+        self._body_faults: dict[int, str | None] = {}  # each robot's body fault at the last look
+        self.faulted_robots: set[int] = set()  # robots whose body reported a fault during the run
         self._stream_stopped = False
         self.rrd = None if rrd is None else Path(rrd)
         self.viewer_urls = list(viewer_urls)
@@ -213,7 +215,8 @@ class Launch:
                 "(tcp/127.0.0.1:PORT); for processes on other machines start `swarmrt hub --secure` with TLS (docs/security.md)"
             )
         self.secure = None if secure is None else Path(secure).resolve()
-        self._credentials = {} if self.secure is None else launch_credentials(self.secure, config.run.robots)
+        self._credentials = {} if self.secure is None else launch_credentials(
+            self.secure, config.run.robots, ["observer", *(["world"] if self.simulated else []), *([MOCAP] if self.real else [])])
         self._auth_files = {role: self._write_auth(role, *login) for role, login in self._credentials.items()}
         self._run_file = write_toml(Path(self._workdir.name) / "run.toml", config.model_dump(mode="json"))
         self._mocap_file = None
@@ -242,7 +245,7 @@ class Launch:
         if role == "hub":
             return base + ["hub", "--config", str(self._hub_file), *(["--secure", str(self.secure)] if self.secure else [])]
         if role == MOCAP:
-            login = self._auth_files.get("world")
+            login = self._auth_files.get(MOCAP)
             return base + [MOCAP, "--config", str(self._mocap_file), "--hub", self.endpoint, "--swarm", self.keys.swarm,
                            *(["--auth", str(login)] if login else [])]
         common = ["--hub", self.endpoint, "--swarm", self.keys.swarm, "--config", str(self._run_file)]
@@ -429,6 +432,7 @@ class Launch:
             time.sleep(STATUS_PERIOD)
             self._check_children(starting=False)
             self._report_tracking()
+            self._report_body_faults()
             rates, stamp = self._observed.rates, self._observed.counters_stamp
             if self._rerun is not None and rates and stamp > logged_stamp:
                 self._rerun.metrics(stamp, None, {path: sum(rates[name] for name in names) for path, names in _PACKET_RATES.items()})
@@ -458,6 +462,18 @@ class Launch:
             self._event(None, "the motion-capture stream stopped")
         self._stream_stopped = bool(mocap.get("stream_stopped"))
         self._tracked = tracked
+
+    def _report_body_faults(self) -> None:
+        """An event for every robot whose body's fault (a real robot silent) began or ended since the last look."""
+        with self._observed.lock:
+            faults = {int(who): s.get("body_fault") for who, s in self._observed.status.items() if who not in _SERVICES}
+        for robot, fault in sorted(faults.items()):
+            was = self._body_faults.get(robot)
+            if (fault is None) != (was is None):
+                self._event(robot, f"body fault: {fault}" if fault is not None else "body reporting again")
+            if fault is not None:
+                self.faulted_robots.add(robot)
+        self._body_faults = faults
 
     def _event(self, robot: int | None, text: str) -> None:
         self.recorder.event(time.time() - self.epoch, robot, text)
@@ -562,6 +578,7 @@ class Launch:
             "live_robot_steps": robot_steps,
             "live_deadline_misses": totals["deadline_misses"],
             "live_robots_reported": len(robots),
+            "live_body_faults": sorted(self.faulted_robots | {int(who) for who, s in robots.items() if s.get("body_fault")}),
             "live_interrupted": self.interrupted,
             "live_hub_rejected": sum(hub.get(name, 0) for name in COUNTER_NAMES if name in ("malformed", "oversized", "spoofed", "unknown_robot")),
         }

@@ -1,8 +1,9 @@
 """`swarmrt mocap`: motion capture as a live process, publishing each tracked robot's pose on the hub.
 
 Every fresh pose of a mapped rigid body goes out at once on `pose/<id>` (x, y, yaw in
-the arena frame, and its arrival time here: the capture time as this machine's clock
-knows it). A robot lost by the capture system, or without a fresh pose for the
+the arena frame, and its capture time on this machine's clock: the frame's timestamp
+mapped by `swarmrt.mocap.capture.CaptureClock`, or the arrival time for a stream that
+carries no timestamp, as blabbermouth's). A robot lost by the capture system, or without a fresh pose for the
 staleness time, has its pose withdrawn (`wire.encode_pose_lost`): the hub then puts
 it out of radio range instead of measuring from an old pose, and the robot's own
 process gives its script no `pose`. A robot tracked again is published again.
@@ -92,16 +93,16 @@ class MocapProcess:
             return {**self.tracker.counters, **capture.counters(), **self.counters, "tracked": self.tracker.tracked,
                     "stream_stopped": self._stream_stopped, "last_error": self._last_error}
 
-    def _observe(self, name: str, pose: tuple[float, float, float] | None, arrived: float) -> None:
+    def _observe(self, name: str, pose: tuple[float, float, float] | None, captured: float) -> None:
         with self._lock:
-            self._last_observation = arrived
+            self._last_observation = captured
             if self._stream_stopped:
                 self._stream_stopped = False
                 self._event("capture stream resumed")
-            change = self.tracker.observe(name, pose, arrived)
+            change = self.tracker.observe(name, pose, captured)
             robot = self.config.bodies.get(name)
             if pose is not None and robot is not None:
-                self._poses[robot].put(wire.encode_pose(*pose, arrived))
+                self._poses[robot].put(wire.encode_pose(*pose, captured))
             if change is not None:
                 self._report(change)
 

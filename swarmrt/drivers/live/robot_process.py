@@ -17,7 +17,9 @@ step, its pose from `pose/<id>` (motion capture) while the robot is tracked, and
 None while its pose is withdrawn or older than `POSE_MAX_AGE` (the motion-capture
 process died without withdrawing it). The body
 is told to stop however the process ends (the end of the run, a signal, an
-error); a SIGKILL is left to the robot's own watchdog. A step that ends
+error); a SIGKILL is left to the robot's own watchdog. A body's fault (`Body.fault`:
+a real robot that stopped answering) is printed when it starts and ends, and its
+reports carry it (`body_fault`), so the launcher can tell; the script steps on. A step that ends
 after its successor's slot is a deadline miss; slots the robot fell behind on
 are counted as misses and as skipped, never dropped silently. Metrics the script
 logs and the robot's counters go to the launcher on `log/<id>`.
@@ -31,6 +33,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import threading
 import time
 from collections import Counter, deque
@@ -84,6 +87,10 @@ class WorldLink:
     def counters(self) -> dict[str, float]:
         return dict(self._counters)
 
+    def fault(self) -> str | None:
+        """None: the world process is watched by the launcher, not by its robots."""
+        return None
+
     def close(self) -> None:
         """The world stops a robot whose commands stop; say it at once."""
         self._cmd.put(wire.encode_command(STOP))
@@ -131,6 +138,7 @@ class RobotProcess:
         self._rows: list[tuple[float, dict[str, Any]]] = []
         self._pose: tuple[tuple[float, float, float], float] | None = None  # (pose, received) from pose/<id>
         self._epoch = 0.0
+        self._body_fault: str | None = None  # the body's fault at the last step
         self._failure_logged = False
         self._session_id = ""
 
@@ -201,7 +209,7 @@ class RobotProcess:
         """This robot's counters and runtime stats (what the launcher sums into the summary), and who it is (process, Zenoh session)."""
         body = self.body.counters() if self.body is not None else {}
         return {**self.counters, **body, **self.runtime.stats, "time": self.runtime.time, "failure": self.runtime.failure,
-                "pid": str(os.getpid()), "session": self._session_id}
+                "body_fault": self._body_fault, "pid": str(os.getpid()), "session": self._session_id}
 
     def _tick(self, start: dict[str, Any], stop: threading.Event, tx: zenoh.Publisher, log: zenoh.Publisher,
               local: tuple[Any, ...]) -> None:
@@ -250,6 +258,20 @@ class RobotProcess:
             if self.sink is not None:
                 self.sink.metrics(self._epoch + now, self.id, dict(logs))
         self._log_failure()
+        self._watch_body(now)
+
+    def _watch_body(self, now: float) -> None:
+        """Note the body's fault (a dead robot, a silent link) when it starts or ends; the report carries it."""
+        assert self.body is not None
+        fault = self.body.fault()
+        if fault == self._body_fault or (fault is not None and self._body_fault is not None):
+            self._body_fault = fault  # the same fault, its duration grown
+            return
+        self._body_fault = fault
+        text = f"body fault: {fault}" if fault is not None else "body reporting again"
+        print(f"swarmrt robot {self.id}: {text}", file=sys.stderr, flush=True)
+        if self.sink is not None:
+            self.sink.event(self._epoch + now, self.id, text)
 
     def _log_failure(self) -> None:
         """Tell the sink, once, that the script failed (in a step or in its destroy hook)."""

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import ipaddress
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 from swarmrt.drivers.live.session import Keys, Tls
 
@@ -55,13 +55,13 @@ def read_dictionary(dictionary: str | Path) -> dict[str, str]:
     return users
 
 
-def launch_credentials(dictionary: str | Path, robots: int) -> dict[str, tuple[str, str]]:
-    """Who each process of a secure launch logs in as: "robot<r>" for robot r, the first `world*`
-    user for the world, the first `observer*` user for the launcher (keys "robot<r>", "world",
-    "observer"); ValueError naming what the dictionary lacks."""
+def launch_credentials(dictionary: str | Path, robots: int, services: Sequence[str] = ("world", "observer")) -> dict[str, tuple[str, str]]:
+    """Who each process of a secure launch logs in as: "robot<r>" for robot r, and for each of
+    `services` (the launch's other processes: "world", "observer" for the launcher, "mocap")
+    the dictionary's first user whose name starts with it; ValueError naming what the dictionary lacks."""
     users = read_dictionary(dictionary)
     picked = {f"robot{r}": f"robot{r}" for r in range(robots)}
-    for role in ("world", "observer"):
+    for role in services:
         picked[role] = next((user for user in users if user.startswith(role)), role)
     missing = sorted(user for user in picked.values() if user not in users)
     if missing:
