@@ -11,7 +11,6 @@ import json
 import os
 import random
 import re
-import shutil
 import signal
 import socket
 import statistics
@@ -32,27 +31,12 @@ from hypothesis import strategies as st
 from swarmrt.bodies import agent_protocol as p
 
 ROOT = Path(__file__).parents[1]
-SOURCE = ROOT / "agent" / "khepera"
 EXAMPLES = json.loads((ROOT / "agent" / "examples.json").read_text())
 KEY = bytes.fromhex(EXAMPLES["key"])
 OTHER_KEY = bytes(range(32, 64))
 WATCHDOG_S = 0.3
 TELEMETRY_PERIOD_S = 1 / 50
 DEADLINE_S = 10.0  # generous bound for anything live to happen on a loaded machine
-
-
-@pytest.fixture(scope="session")
-def build(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The host agent and the codec tool, built with the tree's Makefile."""
-    if shutil.which("make") is None or shutil.which("gcc") is None:
-        pytest.fail("building the C agent needs make and gcc (apt install build-essential libssl-dev)")
-    out = tmp_path_factory.mktemp("agent-build")
-    result = subprocess.run(
-        ["make", "-j2", "-C", str(SOURCE), "host", "host-test", f"OUT={out}"], capture_output=True, text=True
-    )
-    if result.returncode != 0:
-        pytest.fail(f"make host host-test failed (needs gcc and libssl-dev):\n{result.stdout}\n{result.stderr}")
-    return out
 
 
 class Codec:

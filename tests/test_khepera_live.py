@@ -29,7 +29,6 @@ from swarmrt.bodies.diffdrive import DiffDrive, motor_units
 from swarmrt.bodies.fake_khepera import FakeKheperas, truth_name
 from swarmrt.bodies.khepera_bridge import KheperaBridge
 from swarmrt.commands import Wheels
-from test_agent_c import build  # noqa: F401 (the session fixture that builds the C agent's host build)
 from swarmrt.bodies.pose_stream import PoseStreamError, decode
 from swarmrt.config import validate
 from swarmrt.drivers.live import wire

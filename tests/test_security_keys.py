@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 from cryptography import x509
-from test_agent_c import Agent, Host, build  # noqa: F401  (build: the C agent's host build, a fixture)
+from test_agent_c import Agent, Host
 
 from swarmrt.bodies import agent_protocol as p
 from swarmrt.cli import main
