@@ -16,14 +16,15 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pytest
-from live_harness import children_of
+from live_harness import children_of, wait_for
 from rerun.chunk import RrdReader
 
 from swarmrt import cli
 from swarmrt.bundled import SCRIPTS
 from swarmrt.config import validate
 from swarmrt.drivers.live.launcher import Launch
-from swarmrt.drivers.live.session import free_loopback_port
+from swarmrt.drivers.live import wire
+from swarmrt.drivers.live.session import Keys, free_loopback_port, open_client
 from swarmrt.seeding import generator
 from swarmrt.viz.cli import recording_file
 from swarmrt.viz.processes import Collector, rerun_environment
@@ -146,16 +147,21 @@ def test_no_process_is_left_after_the_launch(launched):
 @pytest.mark.slow
 def test_a_robot_stopped_by_sigterm_flushes_its_recording(tmp_path):
     rrd, endpoint, processes = tmp_path / "robot.rrd", f"tcp/127.0.0.1:{free_loopback_port()}", []
+    steps: list[int] = []
     with Collector(rrd) as collector:
         try:
             processes.append(subprocess.Popen(LIVE_CLI + ["hub", "--listen", endpoint, "--robots", "1"], stderr=subprocess.DEVNULL))
-            epoch = time.time() + 8.0  # after the robot imported rerun and connected, even on a loaded machine
-            robot = subprocess.Popen(LIVE_CLI + ["robot", "--id", "0", str(GOSSIP), "--hub", endpoint, "--start", repr(epoch), "--duration", "60",
-                                                 "--rerun", collector.url, "--recording-id", "sigterm"], env=rerun_environment())
-            processes.append(robot)
-            time.sleep(max(0.0, epoch + 1.0 - time.time()))  # ~10 steps, all still buffered (flush_every 2 s)
-            robot.send_signal(signal.SIGTERM)
-            assert robot.wait(timeout=60) == 0
+            with open_client(endpoint) as session:
+                session.declare_subscriber(Keys("default").of("log", 0),
+                                           lambda sample: steps.append(wire.decode_report(sample.payload.to_bytes()).status["steps"]))
+                robot = subprocess.Popen(LIVE_CLI + ["robot", "--id", "0", str(GOSSIP), "--hub", endpoint, "--start", "now",
+                                                     "--duration", "60", "--rerun", collector.url, "--recording-id", "sigterm"],
+                                         env=rerun_environment())
+                processes.append(robot)
+                # A few steps reported (reports every 0.5 s), all still buffered (flush_every 2 s).
+                assert wait_for(lambda: steps and steps[-1] >= 3, timeout=90), steps
+                robot.send_signal(signal.SIGTERM)
+                assert robot.wait(timeout=60) == 0
         finally:
             for process in processes:
                 if process.poll() is None:
@@ -164,9 +170,9 @@ def test_a_robot_stopped_by_sigterm_flushes_its_recording(tmp_path):
     with pytest.warns(match="no footer"):
         chunks = list(RrdReader(rrd).stream().to_chunks())
     rows = _series(chunks, "/robot_metrics/known_keys/0", "Scalars:scalars")
-    assert rows and all(value == [1.0] for _, value in rows)
-    slots = (np.array([t for t, _ in rows]) - epoch) * 10.0  # default run.rate
-    np.testing.assert_allclose(slots, round(slots[0]) + np.arange(len(rows)), atol=1e-4)  # every step, none lost
+    assert len(rows) >= steps[-1] and all(value == [1.0] for _, value in rows)
+    slots = (np.array([t for t, _ in rows]) - rows[0][0]) * 10.0  # default run.rate
+    np.testing.assert_allclose(slots, np.arange(len(rows)), atol=1e-4)  # every step, none lost
 
 
 def test_launch_and_demo_take_the_sink_flags(tmp_path, monkeypatch):
