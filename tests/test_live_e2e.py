@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from live_harness import children_of, wait_for
 
 from swarmrt.bundled import SCRIPTS
 from swarmrt.config import validate
@@ -140,7 +141,6 @@ def processes():
 def test_robots_reconnect_and_go_on_after_the_hub_restarts(tmp_path, processes):
     import zenoh
 
-    from live_harness import wait_for
 
     endpoint, swarm, robots = _endpoint(), "restart", 3
     config = validate({"run": {"robots": robots, "duration": 7.0}, "world": {"layout": "explicit", "positions": [[0.3 * i, 0.0] for i in range(robots)]}})
@@ -189,7 +189,6 @@ def test_a_stopped_launch_ends_every_process_and_still_writes_the_summary(tmp_pa
     import json
     import os
 
-    from live_harness import children_of, wait_for
 
     out = tmp_path / "out"
     command = [sys.executable, "-m", "swarmrt.cli", "launch", str(GOSSIP), "--robots", "3", "--duration", "60",
@@ -244,3 +243,25 @@ def test_a_secure_launch_needs_a_user_per_process(tmp_path):
     config = validate({"run": {"robots": 2}})
     with pytest.raises(ValueError, match="needs users observer, robot1"):
         Launch(GOSSIP, config, endpoint=_endpoint(), status_to=None, secure=users)
+
+
+def _waiting_for_its_hub(pid: int) -> bool:
+    """The process handles SIGTERM (bit 15 of SigCgt) and has started Zenoh's threads: it is opening its session."""
+    status = dict(line.split(":\t", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines() if ":\t" in line)
+    return bool(int(status["SigCgt"], 16) & (1 << (signal.SIGTERM - 1))) and int(status["Threads"]) >= 3
+
+
+@pytest.mark.parametrize("role", ["robot", "world"])
+def test_a_process_whose_hub_never_answers_still_stops_on_sigterm(role):
+    nobody = f"tcp/127.0.0.1:{free_loopback_port()}"  # nothing listens there
+    command = LIVE_CLI + (["robot", "--id", "0", str(GOSSIP)] if role == "robot" else ["world"]) + ["--hub", nobody]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for(lambda: process.poll() is None and _waiting_for_its_hub(process.pid), timeout=60)
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=20) == 130  # before, Zenoh's open held the process: SIGTERM was never handled
+        assert "interrupted" in process.stderr.read()
+    finally:
+        if process.poll() is None:
+            process.kill()
+        process.wait()

@@ -215,8 +215,8 @@ def _serve(requests: IO[str], replies: IO[str]) -> None:
 
 
 def _end(children: set[int]) -> None:
-    """SIGTERM to the children still running, SIGKILL to those still up _END_GRACE s later (one
-    blocked connecting to a missing hub does not get to handle SIGTERM)."""
+    """SIGTERM to the children still running, SIGKILL to those still up _END_GRACE s later (a
+    child that cannot end in time, e.g. a script stuck in a step, must not outlive its launcher)."""
     for signum in (signal.SIGTERM, signal.SIGKILL):
         for pid in children:
             try:

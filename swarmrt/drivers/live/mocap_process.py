@@ -63,7 +63,7 @@ class MocapProcess:
 
     def run(self, stop: threading.Event) -> dict[str, Any]:
         """Publish poses until `stop` is set; returns the final status."""
-        with open_client(self._hub, self._credentials) as session:
+        with open_client(self._hub, self._credentials, stop=stop) as session:
             self._poses = {robot: session.declare_publisher(self.keys.of("pose", robot)) for robot in self.config.bodies.values()}
             log = session.declare_publisher(self.keys.of("log", MOCAP))
             token = session.liveliness().declare_token(self.keys.of("alive", MOCAP))

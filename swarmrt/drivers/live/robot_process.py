@@ -148,7 +148,7 @@ class RobotProcess:
         `start` is {"epoch": s, "duration": s or None}; None means ask the launcher (`start` key).
         """
         try:
-            with open_client(self._hub, self._credentials, self._tls) as session:
+            with open_client(self._hub, self._credentials, self._tls, stop) as session:
                 self._session_id = str(session.info.zid())
                 self.body = self._local_body or WorldLink(session, self.keys, self.id)
                 try:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import socket
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -158,9 +159,41 @@ def zenoh_config(
     return config
 
 
-def open_client(hub: str, credentials: tuple[str, str] | None = None, tls: Tls | None = None) -> zenoh.Session:
-    """A client session to the hub at endpoint `hub` (e.g. "tcp/127.0.0.1:7447", or "tls/HOST:PORT" with `tls`)."""
-    return zenoh.open(zenoh_config("client", connect=[hub], credentials=credentials, tls=tls))
+class ConnectStopped(KeyboardInterrupt):
+    """A process was told to stop (its `stop` event set by a signal) before its hub answered; an interrupt."""
+
+
+# s between two looks at the stop event while a session opens
+_OPEN_POLL = 0.05
+
+
+def open_client(hub: str, credentials: tuple[str, str] | None = None, tls: Tls | None = None,
+                stop: threading.Event | None = None) -> zenoh.Session:
+    """A client session to the hub at endpoint `hub` (e.g. "tcp/127.0.0.1:7447", or "tls/HOST:PORT" with `tls`).
+
+    It waits for the hub as long as it takes. Zenoh's open blocks in native code, where Python
+    runs no signal handler, so the open runs in a helper thread while this one waits: a SIGTERM
+    to a process whose hub is not up yet is handled, and once it sets `stop` the wait ends with
+    ConnectStopped (the helper, left trying, dies with the process).
+    """
+    config = zenoh_config("client", connect=[hub], credentials=credentials, tls=tls)
+    opened: dict[str, object] = {}
+
+    def open_session() -> None:
+        try:
+            opened["session"] = zenoh.open(config)
+        except Exception as error:  # handed to the waiting thread
+            opened["error"] = error
+
+    opener = threading.Thread(target=open_session, name="zenoh-open", daemon=True)
+    opener.start()
+    while opener.is_alive():
+        if stop is not None and stop.is_set():
+            raise ConnectStopped(f"stopped before the hub at {hub} answered")
+        opener.join(_OPEN_POLL)
+    if "error" in opened:
+        raise opened["error"]  # type: ignore[misc]
+    return opened["session"]  # type: ignore[return-value]
 
 
 def open_router(listen: list[str], connect: list[str]) -> zenoh.Session:

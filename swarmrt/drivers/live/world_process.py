@@ -81,7 +81,7 @@ class WorldProcess:
 
     def run(self, stop: threading.Event, start: dict[str, Any] | None = None) -> dict[str, Any]:
         """Run until `stop` or the end of the run's duration; returns the final counters."""
-        with open_client(self._hub, self._credentials, self._tls) as session:
+        with open_client(self._hub, self._credentials, self._tls, stop) as session:
             commands = session.declare_subscriber(self.keys.of("cmd"), self._on_command)
             token = session.liveliness().declare_token(self.keys.of("alive", WORLD))
             log = session.declare_publisher(self.keys.of("log", WORLD))
