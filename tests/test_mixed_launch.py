@@ -7,6 +7,8 @@ shared machine), so each claim is one run:
   pymunk robots, the hub and the connectivity script for 30 s, recorded. Mid-run robot 1
   goes untracked for 2 s, later robot 2's emulator dies, and then the capture stream
   stops for 3.5 s (the real robots stand still) and resumes.
+- `test_a_real_robot_that_is_not_ready_stops_the_launch_with_its_name`: no agent answers,
+  or motion capture does not see the robot's rigid body.
 - `test_a_sigkilled_launcher_leaves_every_real_robot_stopped`: a secure launch (every
   process logged in as its role, motion capture as `mocap`); kill -9 the launcher; the
   robot processes die with it and the emulated robot's watchdog stops it.
@@ -34,10 +36,10 @@ from swarmrt.bodies.fake_khepera import FakeKheperas, truth_name
 from swarmrt.bundled import SCRIPTS
 from swarmrt.config import validate
 from swarmrt.drivers.live import launcher as launcher_module
-from swarmrt.drivers.live.launcher import Launch, write_toml
+from swarmrt.drivers.live.launcher import Launch, LaunchError, write_toml
 from swarmrt.drivers.live.robots_file import load_robots_file
 from swarmrt.drivers.live.session import free_loopback_port
-from swarmrt.mocap.fake_motive import FakeMotive, TruthListener
+from swarmrt.mocap.fake_motive import FakeMotive, TruthListener, still
 
 pytestmark = pytest.mark.slow
 
@@ -180,6 +182,40 @@ def test_a_mixed_swarm_runs_connectivity_with_tracked_poses(tmp_path, key_file, 
     assert len(full) >= 0.7 * len(rows) > 0
     first, last = np.array(full[0]), np.array(full[-1])
     assert np.linalg.norm(last[3:] - first[3:], axis=1).min() > 0.02  # the simulated robots moved too
+
+
+@pytest.mark.parametrize("fault", ["no agent", "not tracked"])
+def test_a_real_robot_that_is_not_ready_stops_the_launch_with_its_name(tmp_path, key_file, monkeypatch, fault):
+    monkeypatch.setattr(launcher_module, "TRACK_TIMEOUT", 3.0)
+    key = proto.load_key(key_file)
+    fleet = FakeKheperas([0], [0], key, poses=np.array([START[0]]), watchdog=WATCHDOG)
+    stop = threading.Event()
+    serving = threading.Thread(target=fleet.run, args=(stop,))
+    if fault == "not tracked":
+        serving.start()
+    agent = f"127.0.0.1:{fleet.ports[0]}" if fault == "not tracked" else f"127.0.0.1:{free_loopback_port()}"
+    # Motive streams one rigid body, named as robot 0's only when the robot is to be tracked.
+    streamed = "K99" if fault == "not tracked" else truth_name(0)
+    with FakeMotive({streamed: still(0.4, 0.4)}) as motive:
+        lab = write_toml(tmp_path / "lab.toml", {
+            "robots": [{"id": 0, "body": f"khepera:{agent}", "key_file": "robot.key"}],
+            "mocap": {"source": {"kind": "natnet", "command_port": motive.address[1], "up_axis": "y"},
+                      "bodies": {truth_name(0): 0}}})
+        config = validate({"run": {"robots": 1, "duration": 5.0}, "world": {"kind": "pymunk"}})
+        launch = Launch(SCRIPTS.path("gossip"), config, endpoint=f"tcp/127.0.0.1:{free_loopback_port()}",
+                        status_to=None, robots_file=load_robots_file(lab))
+        try:
+            with pytest.raises(LaunchError) as raised:
+                launch.run()
+        finally:
+            stop.set()
+            if serving.is_alive():
+                serving.join(5)
+            fleet.close()
+    expected = (f"robot 0 (khepera:{agent}) is not ready: its robot process exited with status 2" if fault == "no agent"
+                else f"robot 0 (khepera:{agent}) is not ready: motion capture does not track its rigid body '{truth_name(0)}'")
+    assert str(raised.value).startswith(expected), raised.value
+    assert all(child.process.poll() is not None for child in launch.children)
 
 
 def test_a_sigkilled_launcher_leaves_every_real_robot_stopped(tmp_path, key_file):

@@ -60,6 +60,8 @@ from swarmrt.viz.processes import Collector, rerun_environment
 # Start-up budget: every process imports numpy and zenoh (~0.3 s of CPU each) on a small machine.
 STARTUP_BASE = 20.0
 STARTUP_PER_ROBOT = 1.0
+# s motion capture has, once every process is up, to see each real robot (Motive streams at 100+ Hz)
+TRACK_TIMEOUT = 10.0
 # Processes that outlive their end by this much are terminated, then killed.
 GRACE = 3.0
 # The first step comes this long after every process is known to be up.
@@ -394,7 +396,7 @@ class Launch:
 
     def _wait_until_tracked(self) -> None:
         """Every real robot has a pose from motion capture, or a LaunchError names the first that has none."""
-        deadline = time.monotonic() + STARTUP_BASE
+        deadline = time.monotonic() + TRACK_TIMEOUT
         while True:
             untracked = sorted(set(self.real) - set(self.observer.poses()))
             if not untracked:
