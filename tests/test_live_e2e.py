@@ -211,7 +211,12 @@ def test_a_stopped_launch_ends_every_process_and_still_writes_the_summary(tmp_pa
             os.killpg(launcher.pid, stop)
         else:
             launcher.send_signal(stop)
-        launcher.wait(timeout=60)
+        try:
+            launcher.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            launcher.send_signal(signal.SIGUSR1)  # the launcher prints every thread's stack (faulthandler)
+            reader.join(timeout=5)
+            pytest.fail("the launcher did not end within 60 s of the signal; its threads:\n" + "".join(status)[-20000:])
         reader.join(timeout=10)
         err = "".join(status)
     finally:

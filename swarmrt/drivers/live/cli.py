@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import signal
 import sys
 import time
@@ -294,6 +295,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as error:
         raise ConfigError(f"--secure: {error}") from None
     signal.signal(signal.SIGTERM, _interrupt)  # a launcher told to stop ends its run like Ctrl-C: children, collector, summary
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: where every thread of a stuck launcher is
     try:
         summary = launch.run()
     except LaunchError as error:
