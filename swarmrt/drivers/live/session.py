@@ -163,37 +163,28 @@ class ConnectStopped(KeyboardInterrupt):
     """A process was told to stop (its `stop` event set by a signal) before its hub answered; an interrupt."""
 
 
-# s between two looks at the stop event while a session opens
-_OPEN_POLL = 0.05
+# ms one attempt to open a session waits for the hub before it is tried again
+_OPEN_ATTEMPT_MS = 500
 
 
 def open_client(hub: str, credentials: tuple[str, str] | None = None, tls: Tls | None = None,
                 stop: threading.Event | None = None) -> zenoh.Session:
     """A client session to the hub at endpoint `hub` (e.g. "tcp/127.0.0.1:7447", or "tls/HOST:PORT" with `tls`).
 
-    It waits for the hub as long as it takes. Zenoh's open blocks in native code, where Python
-    runs no signal handler, so the open runs in a helper thread while this one waits: a SIGTERM
-    to a process whose hub is not up yet is handled, and once it sets `stop` the wait ends with
-    ConnectStopped (the helper, left trying, dies with the process).
+    It waits for the hub as long as it takes, in attempts of _OPEN_ATTEMPT_MS: Zenoh's open
+    blocks in native code, where Python runs no signal handler, so between attempts a SIGTERM
+    is handled, and once it has set `stop` the wait ends with ConnectStopped. (Opening in a
+    helper thread instead left sessions that did not reconnect after a hub restart.)
     """
-    config = zenoh_config("client", connect=[hub], credentials=credentials, tls=tls)
-    opened: dict[str, object] = {}
-
-    def open_session() -> None:
+    config = zenoh_config("client", connect=[hub], credentials=credentials, tls=tls,
+                          extra={"connect/timeout_ms": _OPEN_ATTEMPT_MS, "connect/exit_on_failure": True})
+    while True:
         try:
-            opened["session"] = zenoh.open(config)
-        except Exception as error:  # handed to the waiting thread
-            opened["error"] = error
-
-    opener = threading.Thread(target=open_session, name="zenoh-open", daemon=True)
-    opener.start()
-    while opener.is_alive():
-        if stop is not None and stop.is_set():
-            raise ConnectStopped(f"stopped before the hub at {hub} answered")
-        opener.join(_OPEN_POLL)
-    if "error" in opened:
-        raise opened["error"]  # type: ignore[misc]
-    return opened["session"]  # type: ignore[return-value]
+            return zenoh.open(config)
+        except zenoh.ZError:
+            if stop is not None and stop.is_set():
+                raise ConnectStopped(f"stopped before the hub at {hub} answered") from None
+            # not up yet (or refused us): try again
 
 
 def open_router(listen: list[str], connect: list[str]) -> zenoh.Session:
