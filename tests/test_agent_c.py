@@ -1,12 +1,14 @@
 """The C agent (agent/khepera, host build against the simulated robot) against the protocol.
 
-Builds with make into a temporary directory once per session; a missing gcc or libcrypto
+Builds with make into a temporary directory once per session; a missing gcc or make
 fails here with the build's message (nothing is skipped). The live tests run the agent on
 a free 127.0.0.1 UDP port (it binds port 0 and prints the port it got).
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import json
 import os
 import random
@@ -614,3 +616,12 @@ def test_the_c_and_python_session_rules_agree(codec: Codec, ops: list[tuple], rn
         answer = json.loads(codec.ask(f"session-handle {KEY.hex()} {now} {data.hex()}"))
         assert EVENTS[type(agent.handle(data, now))] == answer["event"]
         assert python_state(agent) == answer["state"]
+
+
+def test_the_c_mac_is_hmac_sha256_truncated_for_every_length(codec):
+    """Our SHA-256 and HMAC (no libcrypto) against Python's, across every padding case and block boundary."""
+    rng = random.Random(11)
+    for length in range(0, 301):
+        key, data = rng.randbytes(32), rng.randbytes(length)
+        expected = hmac.new(key, data, hashlib.sha256).digest()[: p.MAC_LEN]
+        assert codec.ask(f"mac {key.hex()} {data.hex()}".strip()) == expected.hex(), length

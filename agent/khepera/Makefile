@@ -9,25 +9,24 @@
 
 OUT ?= build
 CFLAGS_COMMON = -std=c99 -D_POSIX_C_SOURCE=200809L -O2 -Wall -Wextra -Werror -pedantic
-COMMON = protocol.c mac.c session.c keyfile.c
-HEADERS = protocol.h mac.h session.h keyfile.h robot_io.h
+COMMON = protocol.c mac.c sha256.c session.c keyfile.c
+HEADERS = protocol.h mac.h sha256.h session.h keyfile.h robot_io.h
 
-# Host build: Debian's gcc and libcrypto (libssl-dev).
+# Host build: Debian's gcc; no library beyond libc and libm.
 ifeq ($(origin CC),default)
 CC = gcc
 endif
-HOST_LIBS = -lcrypto -lm
+HOST_LIBS = -lm
 
 # Robot build: K-Team's Angstrom toolchain for the Khepera IV's ARM (Gumstix Overo) and
-# libkhepera built for it. Adjust the paths to your installation of K-Team's SDK; the
-# toolchain's sysroot must hold OpenSSL's headers and libcrypto (the robot's image has
-# libcrypto). Not runnable on our machines: nobody here has the toolchain.
+# libkhepera built for it. Adjust the paths to your installation of K-Team's SDK. Not
+# runnable on our machines: nobody here has the toolchain.
 CROSS_COMPILE ?= arm-angstrom-linux-gnueabi-
 ROBOT_CC ?= $(CROSS_COMPILE)gcc
 LIBKHEPERA ?= $(HOME)/khepera4_development/libkhepera
 LIBKHEPERA_INCLUDE ?= $(LIBKHEPERA)/build-khepera/include
 LIBKHEPERA_LIB ?= $(LIBKHEPERA)/build-khepera/lib
-ROBOT_LIBS = -L$(LIBKHEPERA_LIB) -lkhepera -lcrypto -lpthread -lrt -lm  # -lrt: clock_gettime on older glibc
+ROBOT_LIBS = -L$(LIBKHEPERA_LIB) -lkhepera -lpthread -lrt -lm  # -lrt: clock_gettime on older glibc
 # Our sources are C99 (the host build checks them with -std=c99 -pedantic). libkhepera's
 # headers use GNU and BSD definitions, so the robot build allows those and takes the
 # headers as system headers (their warnings are not ours to fail on).

@@ -303,7 +303,7 @@ int main(int argc, char *argv[])
     if (a.fd < 0)
         return 1;
     if (!k4_session_init(&a.session, (uint32_t)o.watchdog_ms)) {
-        fprintf(stderr, "swarmrt-agent: no random session nonce from libcrypto\n");
+        fprintf(stderr, "swarmrt-agent: no random session nonce from /dev/urandom\n");
         return 1;
     }
     for (int i = 0; i < 5; i++)

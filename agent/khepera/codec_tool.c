@@ -3,6 +3,7 @@
  * Reads requests from stdin, one per line, and answers each with one line on stdout:
  *   decode TYPE KEYHEX DATAHEX  -> {"fields": {...}} (commands add "speed_units") or {"reject": "reason"}
  *   encode TYPE KEYHEX V1 V2 .. -> the datagram in hex; values in wire order (PROTOCOL.md)
+ *   mac KEYHEX [DATAHEX]        -> the 16-byte MAC of the data in hex (any length; none: empty)
  *   bench N                     -> {"mac_command_ns": .., "mac_telemetry_ns": .., "verify_command_ns": ..}
  * and session.c's rules on one session kept by the tool (times in ms):
  *   session-init WATCHDOG_MS                 -> {"session": ..}
@@ -275,6 +276,17 @@ int main(void)
                 printf("{\"error\": \"bad session request\"}\n");
         } else if (n == 2 && strcmp(words[0], "bench") == 0) {
             bench(atol(words[1]));
+        } else if ((n == 2 || n == 3) && strcmp(words[0], "mac") == 0) {
+            uint8_t data[1024], tag[K4_MAC_LEN];
+            size_t len = 0;
+            if (!k4_parse_key(words[1], &key) || (n == 3 && !parse_hex(words[2], data, sizeof data, &len))) {
+                printf("{\"error\": \"bad key or hex\"}\n");
+            } else {
+                k4_mac(&key, data, len, tag);
+                for (size_t i = 0; i < K4_MAC_LEN; i++)
+                    printf("%02x", tag[i]);
+                printf("\n");
+            }
         } else if (n >= 3 && !k4_parse_key(words[2], &key)) {
             printf("{\"error\": \"bad key\"}\n");
         } else if ((n == 3 || n == 4) && strcmp(words[0], "decode") == 0) {

@@ -1,5 +1,5 @@
 /* Datagram authentication: HMAC-SHA256 truncated to 16 bytes (agent/PROTOCOL.md, "MAC"),
- * computed by OpenSSL's libcrypto. */
+ * on sha256.h: no library, no allocation. */
 #ifndef K4_MAC_H
 #define K4_MAC_H
 
@@ -15,13 +15,13 @@ struct k4_key {
     uint8_t bytes[K4_KEY_LEN];
 };
 
-/* Write the MAC of `data[0:len]` under `key` to `tag`. False if libcrypto failed. */
+/* Write the MAC of `data[0:len]` under `key` to `tag`. Always true (kept for callers that check). */
 bool k4_mac(const struct k4_key *key, const uint8_t *data, size_t len, uint8_t tag[K4_MAC_LEN]);
 
 /* True if `tag` is the MAC of `data[0:len]` under `key` (compared in constant time). */
 bool k4_mac_valid(const struct k4_key *key, const uint8_t *data, size_t len, const uint8_t tag[K4_MAC_LEN]);
 
-/* Fill `out` with `len` bytes from libcrypto's random generator. False on failure. */
+/* Fill `out` with `len` bytes from the kernel's random generator. False on failure. */
 bool k4_random(uint8_t *out, size_t len);
 
 #endif
