@@ -140,3 +140,15 @@ def test_live_robot_process_uses_the_lockstep_slots(tmp_path: Path) -> None:
         for k in (0, 1, 9, 250):
             assert process.slot_time(k) == sim_clocks.step_time(robot, k)
             assert process.clocks.clock(robot, k) == sim_clocks.clock(robot, k)
+
+
+@pytest.mark.parametrize("run_options", [{}, {"clock_phase": "random"}, {"clock_phase": "random", "clock_drift": 80.0}],
+                         ids=["aligned", "phases", "phases and drift"])
+def test_one_robots_slots_are_the_swarms_slots_for_it(run_options) -> None:
+    """The live robot's scalar `next_step` and `step_time` give what the lockstep's vectorized ones give."""
+    clocks = RobotClocks(validate({"run": {"robots": 6, "seed": 9, **run_options}, "world": {"kind": "pymunk"}}))
+    rng = np.random.default_rng(4)
+    robots, times = rng.integers(0, 6, 3000), np.concatenate([rng.uniform(0, 1e4, 2000), rng.integers(0, 10000, 1000) / 100])
+    steps, index = clocks.next_steps(robots, times)
+    assert [clocks.next_step(int(r), float(t)) for r, t in zip(robots, times)] == steps.tolist()
+    assert [clocks.step_time(int(r), int(k)) for r, k in zip(robots, steps)] == (index / (clocks.rate * clocks.grid)).tolist()

@@ -5,15 +5,21 @@ template), the hub and a kinematic world, all on loopback. Rows: start-up time
 (launch until every process is up), deadline misses, CPU per robot-step (user +
 sys of every process of the run, start-up included, over the robot-steps run),
 and memory per robot process as PSS (its share of pages it shares with the
-template and its siblings, sampled mid-run).
+template and its siblings, sampled mid-run). Where that CPU goes: each process's
+threads are read from /proc between 1 s after the start and 1 s before the end,
+summed by role (robot processes, hub, world, the launcher) and, in robot
+processes, split into Python's threads and Zenoh's runtime threads (rx, tx, net,
+acc, app: every session starts its own).
 """
 
 from __future__ import annotations
 
+import os
 import resource
 import statistics
 import threading
 import time
+from collections import Counter
 from pathlib import Path
 
 from swarmrt.bundled import SCRIPTS
@@ -40,14 +46,47 @@ def _pss_kib(pid: int) -> float | None:
     return None
 
 
-def _sample_pss(launch: Launch, into: list[float], done: threading.Event) -> None:
-    """PSS of every robot process, once, a second after the run's start."""
+_CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def _thread_cpu(pid: int) -> dict[str, float]:
+    """CPU seconds (user + sys) of one process's threads so far: Python's ("python") and Zenoh's ("zenoh")."""
+    cpu: Counter[str] = Counter()
+    try:
+        for task in os.listdir(f"/proc/{pid}/task"):
+            comm, fields = Path(f"/proc/{pid}/task/{task}/stat").read_text().rsplit(")", 1)
+            name = comm.split("(", 1)[1]
+            ticks = int(fields.split()[11]) + int(fields.split()[12])  # utime + stime
+            cpu["python" if name.startswith("python") else "zenoh"] += ticks / _CLOCK_TICKS
+    except (OSError, IndexError, ValueError):
+        pass  # a process or thread that ended meanwhile
+    return dict(cpu)
+
+
+def _cpu_by_role(launch: Launch) -> Counter[str]:
+    """CPU seconds so far per role ("robot python", "robot zenoh", "hub", "world", "launcher")."""
+    by_role: Counter[str] = Counter()
+    for child in list(launch.children):
+        for group, seconds in _thread_cpu(child.process.pid).items():
+            by_role[f"robot {group}" if child.role == "robot" else child.role] += seconds
+    by_role["launcher"] += sum(_thread_cpu(os.getpid()).values())
+    return by_role
+
+
+def _sample(launch: Launch, pss: list[float], cpu: dict[str, float], duration: float, done: threading.Event) -> None:
+    """PSS of every robot process a second after the start; CPU per role from then until a second before the end."""
     while launch.epoch is None and not done.is_set():
         done.wait(0.1)
     if done.wait(max(0.0, launch.epoch + 1.0 - time.time())):
         return
     robots = [child.process.pid for child in launch.children if child.role == "robot"]
-    into.extend(pss for pss in map(_pss_kib, robots) if pss is not None)
+    pss.extend(value for value in map(_pss_kib, robots) if value is not None)
+    before, started = _cpu_by_role(launch), time.time()
+    if done.wait(max(0.0, launch.epoch + duration - 1.0 - time.time())):
+        return
+    after = _cpu_by_role(launch)
+    cpu.update({role: after[role] - before.get(role, 0.0) for role in after})
+    cpu["window"] = time.time() - started
 
 
 def _cpu_seconds() -> float:
@@ -59,8 +98,9 @@ def _rows(n: int, duration: float) -> list[dict]:
     config = validate({"run": {"robots": n, "duration": duration, "rate": 10.0}})
     launch = Launch(SCRIPTS.path("gossip"), config, endpoint=f"tcp/127.0.0.1:{free_loopback_port()}", status_to=None)
     pss: list[float] = []
+    cpu_by_role: dict[str, float] = {}
     done = threading.Event()
-    sampler = threading.Thread(target=_sample_pss, args=(launch, pss, done))
+    sampler = threading.Thread(target=_sample, args=(launch, pss, cpu_by_role, duration, done))
     sampler.start()
     cpu_before = _cpu_seconds()  # children's CPU counts once they are reaped: all of them, by the end of run()
     try:
@@ -78,10 +118,15 @@ def _rows(n: int, duration: float) -> list[dict]:
     ]
     if pss:
         rows.append(_row(n, "PSS per robot process (median)", statistics.median(pss) / 1024, "MiB"))
+    window = cpu_by_role.pop("window", 0.0)
+    window_steps = window * config.run.rate * n * steps / (n * duration * config.run.rate)  # at the run's step rate
+    for role in ("robot python", "robot zenoh", "hub", "world", "launcher"):
+        if window_steps > 0 and role in cpu_by_role:
+            rows.append(_row(n, f"CPU per robot-step: {role}", 1e3 * cpu_by_role[role] / window_steps, "ms"))
     return rows
 
 
 def run(quick: bool = False) -> list[dict]:
     if quick:
-        return _rows(5, duration=2.0)
+        return _rows(5, duration=4.0)  # long enough for a CPU window between its first and last second
     return [row for n in SIZES for row in _rows(n, DURATION)]

@@ -21,6 +21,7 @@ A packet arriving at time a is processed in the receiver's first step strictly a
 
 from __future__ import annotations
 
+import math
 
 import numpy as np
 
@@ -63,7 +64,12 @@ class RobotClocks:
 
     def step_time(self, robot: int, k: int) -> float:
         """True time (s since the run's start) of `robot`'s k-th step."""
-        return int(self.grid_index(robot, k)) / (self.rate * self.grid)
+        return self._grid_point(robot, k) / (self.rate * self.grid)
+
+    def _grid_point(self, robot: int, k: int) -> int:
+        """`grid_index` of one robot in Python floats (a live robot asks every step; numpy's
+        per-call cost is most of the answer). round() rounds half to even, as np.rint does."""
+        return round((k * self.grid + int(self.phase_steps[robot])) / float(self.speed[robot]))
 
     def clock(self, robot: int, k: int) -> float:
         """What `robot`'s own clock reads in its k-th step: (k + phase) / rate."""
@@ -87,5 +93,11 @@ class RobotClocks:
         return k, index
 
     def next_step(self, robot: int, t: float) -> int:
-        """The first k whose step time is strictly after `t`."""
-        return int(self.next_steps(np.array([robot]), np.array([t]))[0][0])
+        """The first k whose step time is strictly after `t` (`next_steps` for one robot, in Python floats)."""
+        limit = t * self.rate * self.grid + _TOLERANCE
+        k = max(math.floor((limit * float(self.speed[robot]) - int(self.phase_steps[robot])) / self.grid), 0)
+        if k > 0 and self._grid_point(robot, k - 1) > limit:
+            k -= 1
+        while self._grid_point(robot, k) <= limit:
+            k += 1
+        return k
