@@ -22,8 +22,12 @@ from swarmrt.geometry import wrap_angle
 # eq=False: a generated __eq__ would compare arrays element-wise and fail on truth value.
 @dataclass(frozen=True, slots=True, eq=False)
 class Transmissions:
-    """Deliveries of one `transmissions` call, as parallel arrays ordered by sender slot, then receiver."""
+    """Deliveries of one `transmissions` call, as parallel arrays ordered by sender slot, then receiver.
 
+    `slot` is each delivery's index into the call's `senders` (one packet per slot: a robot
+    may send twice in one call)."""
+
+    slot: np.ndarray
     sender: np.ndarray
     receiver: np.ndarray
     arrival: np.ndarray
@@ -42,8 +46,8 @@ class LinkModel:
         self._rng = rng
         self.receive_delay: np.ndarray = _receive_delays(config.delay, n_robots, rng)
 
-    def transmissions(self, senders: np.ndarray, positions: np.ndarray, send_time: float) -> Transmissions:
-        """Who hears each sender's packet sent at `send_time`, and when.
+    def transmissions(self, senders: np.ndarray, positions: np.ndarray, send_time: float | np.ndarray) -> Transmissions:
+        """Who hears each sender's packet sent at `send_time` (one time, or one per sender), and when.
 
         A robot hears a sender within `range` (inclusive) at send time, itself excluded,
         unless the delivery is lost; it receives at send_time + latency + U(0, jitter)
@@ -56,20 +60,24 @@ class LinkModel:
         if senders.ndim != 1 or np.any((senders < 0) | (senders >= self.n_robots)):
             raise ValueError(f"senders must be a 1-D array of indices in [0, {self.n_robots})")
 
+        send_times = np.asarray(send_time, dtype=float)
+        if send_times.ndim and send_times.shape != senders.shape:
+            raise ValueError(f"send_time must be one time or one per sender, got shape {send_times.shape}")
         slot, receiver = _pairs_in_range(positions[senders], positions, self.config.range)
         sender = senders[slot]
         not_self = receiver != sender
-        sender, receiver = sender[not_self], receiver[not_self]
+        slot, sender, receiver = slot[not_self], sender[not_self], receiver[not_self]
 
         delivered = self._rng.random(sender.size) >= self.config.loss
-        sender, receiver = sender[delivered], receiver[delivered]
+        slot, sender, receiver = slot[delivered], sender[delivered], receiver[delivered]
         arrival = (
-            send_time
+            (send_times[slot] if send_times.ndim else send_times)
             + self.config.latency
             + self._rng.uniform(0.0, self.config.jitter, sender.size)
             + self.receive_delay[receiver]
         )
         return Transmissions(
+            slot=slot,
             sender=sender,
             receiver=receiver,
             arrival=arrival,

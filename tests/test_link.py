@@ -195,3 +195,13 @@ def test_bad_inputs_name_the_argument():
 @pytest.mark.parametrize(("angle", "wrapped"), [(math.pi, math.pi), (-math.pi, math.pi), (3 * math.pi, math.pi), (0.5 - 4 * math.pi, 0.5)])
 def test_wrap_angle(angle, wrapped):
     assert wrap_angle(angle) == pytest.approx(wrapped, abs=1e-12)
+
+
+def test_a_batch_of_packets_each_leaves_at_its_own_time_and_keeps_its_slot():
+    """The hub sends every packet it took in at once: a robot may send twice, each packet at its own time."""
+    positions = np.array([[0.0, 0.0], [0.5, 0.0], [5.0, 0.0]])
+    sent = make_link(3, latency=0.01, range=1.0).transmissions(np.array([0, 1, 0]), positions, np.array([1.0, 2.0, 3.0]))
+    rows = sorted(zip(sent.slot.tolist(), sent.sender.tolist(), sent.receiver.tolist(), sent.arrival.tolist()))
+    assert rows == [(0, 0, 1, pytest.approx(1.01)), (1, 1, 0, pytest.approx(2.01)), (2, 0, 1, pytest.approx(3.01))]
+    with pytest.raises(ValueError, match="one per sender"):
+        make_link(3).transmissions(np.array([0, 1]), positions, np.array([1.0, 2.0, 3.0]))

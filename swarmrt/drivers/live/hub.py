@@ -4,8 +4,11 @@ Robots publish one packet per step on `tx/<id>`; the world (or motion capture)
 publishes `pose/<id>`. For each packet the hub asks the same `LinkModel` as the
 lockstep driver who hears it and when, queues the deliveries, and a scheduler on
 the wall clock releases them on time, measuring range and bearing from the
-latest poses at release and batching everything one receiver gets at one instant
-into a single `rx/<id>` message.
+latest poses at release and batching everything one receiver gets within
+`hub.release_window` (2 ms by default) into a single `rx/<id>` message: robots
+on one clock send together, and one message per receiver instead of one per
+packet is most of the hub's CPU saved. A delivery is thus up to the window late;
+`release_window = 0` releases each at its due time.
 
 One thread owns all state: Zenoh callbacks only append to a queue and wake it.
 Garbage never crashes the hub: every payload is checked and, if bad, dropped and
@@ -50,6 +53,7 @@ COUNTER_NAMES = (
     "unknown_robot",
     "poses_malformed",
     "poses_withdrawn",
+    "rx_messages",
 )
 
 
@@ -65,6 +69,7 @@ class HubSection(_Section):
     counters_period: float = Field(1.0, gt=0, description="seconds between two `hub/counters` messages")
     links_period: float = Field(0.1, gt=0, description="seconds between two `hub/links` messages (the launcher sets 1 / run.rate)")
     max_payload: int | None = Field(None, ge=64, description="largest tx payload accepted (bytes); default link.packet_bytes")
+    release_window: float = Field(0.002, ge=0, le=0.05, description="seconds a due delivery may wait for others to the same receiver (one `rx` message for all)")
 
 
 class HubConfig(_Section):
@@ -130,7 +135,7 @@ class Hub:
                         session.put(self.keys.links, wire.encode_links(sorted(self._links)))
                         self._links.clear()
                     next_links = time.monotonic() + self.config.hub.links_period
-                wait = _MAX_IDLE if not self._due else self._due[0][0] - time.time()
+                wait = _MAX_IDLE if not self._due else self._due[0][0] + self.config.hub.release_window - time.time()
                 if not self._incoming and wait > 0:
                     self._wake.wait(min(wait, _MAX_IDLE))
             session.put(self.keys.counters, wire.encode_map(self._counters_message()))
@@ -152,15 +157,23 @@ class Hub:
         return receive
 
     def _drain(self) -> None:
+        """Take in everything received: poses as they come, packets in one batch through the link model."""
+        packets: list[tuple[int, bytes, float]] = []
         while self._incoming:
             kind, key, payload, received = self._incoming.popleft()
             robot = robot_id_of(key)
             if robot is None or robot >= self.n_robots:
                 self.counters["unknown_robot"] += 1
             elif kind == "tx":
-                self._transmit(robot, payload, received)
+                if self._accept(robot, payload):
+                    packets.append((robot, payload, received))
             else:
+                if packets:  # a packet goes out from where its sender was when it was sent
+                    self._transmit(packets)
+                    packets = []
                 self._update_pose(robot, payload)
+        if packets:
+            self._transmit(packets)
 
     def _update_pose(self, robot: int, payload: bytes) -> None:
         try:
@@ -174,30 +187,39 @@ class Hub:
         else:
             self._poses[robot] = pose[:3]
 
-    def _transmit(self, robot: int, payload: bytes, received: float) -> None:
-        """Schedule the deliveries of one packet; the hub's receipt time is its send time on the radio."""
+    def _accept(self, robot: int, payload: bytes) -> bool:
+        """Is this a packet robot `robot` may send? Counted either way."""
         self.counters["packets_in"] += 1
         if len(payload) > self.config.max_payload:
             self.counters["oversized"] += 1
-            return
+            return False
         try:
             sender = wire.packet_sender(payload)
         except wire.BadPayload:
             self.counters["malformed"] += 1
-            return
+            return False
         if sender != robot:
             self.counters["spoofed"] += 1  # a robot speaks only as itself
-            return
-        out = self.link.transmissions(np.array([robot]), self._poses[:, :2], received)
+            return False
+        return True
+
+    def _transmit(self, packets: list[tuple[int, bytes, float]]) -> None:
+        """Schedule the deliveries of accepted packets (sender, payload, receipt time: its send time on the radio)."""
+        senders = np.array([robot for robot, _, _ in packets])
+        out = self.link.transmissions(senders, self._poses[:, :2], np.array([received for _, _, received in packets]))
         self.counters["dropped_loss"] += out.lost
         self.counters["dropped_range"] += out.out_of_range
-        for receiver, arrival in zip(out.receiver.tolist(), out.arrival.tolist()):
+        for slot, receiver, arrival in zip(out.slot.tolist(), out.receiver.tolist(), out.arrival.tolist()):
+            robot, payload, received = packets[slot]
             heapq.heappush(self._due, (arrival, next(self._order), receiver, robot, received, payload))
 
     # -- output -----------------------------------------------------------------------
 
     def _release(self, session: zenoh.Session, now: float) -> None:
-        """Publish every delivery due by `now`, one batch per receiver, measured from the current poses."""
+        """Once the first due delivery has waited `release_window`, publish every delivery due by `now`,
+        one batch per receiver, measured from the current poses."""
+        if not self._due or self._due[0][0] + self.config.hub.release_window > now:
+            return
         due = []
         while self._due and self._due[0][0] <= now:
             due.append(heapq.heappop(self._due))
@@ -213,6 +235,7 @@ class Hub:
             session.put(self.keys.of("rx", receiver), wire.encode_deliveries(rows))
             self._links.update((row[0], receiver) for row in rows)
         self.counters["delivered"] += len(due)
+        self.counters["rx_messages"] += len(batches)
 
 
 def format_counters(counters: dict[str, int]) -> str:
