@@ -1,17 +1,18 @@
 """The C agent (agent/khepera, host build against the simulated robot) against the protocol.
 
-Builds with make into a temporary directory once per session; a missing gcc or libcrypto
+Builds with make into a temporary directory once per session; a missing gcc or make
 fails here with the build's message (nothing is skipped). The live tests run the agent on
 a free 127.0.0.1 UDP port (it binds port 0 and prints the port it got).
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import json
 import os
 import random
 import re
-import shutil
 import signal
 import socket
 import statistics
@@ -32,27 +33,12 @@ from hypothesis import strategies as st
 from swarmrt.bodies import agent_protocol as p
 
 ROOT = Path(__file__).parents[1]
-SOURCE = ROOT / "agent" / "khepera"
 EXAMPLES = json.loads((ROOT / "agent" / "examples.json").read_text())
 KEY = bytes.fromhex(EXAMPLES["key"])
 OTHER_KEY = bytes(range(32, 64))
 WATCHDOG_S = 0.3
 TELEMETRY_PERIOD_S = 1 / 50
 DEADLINE_S = 10.0  # generous bound for anything live to happen on a loaded machine
-
-
-@pytest.fixture(scope="session")
-def build(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The host agent and the codec tool, built with the tree's Makefile."""
-    if shutil.which("make") is None or shutil.which("gcc") is None:
-        pytest.fail("building the C agent needs make and gcc (apt install build-essential libssl-dev)")
-    out = tmp_path_factory.mktemp("agent-build")
-    result = subprocess.run(
-        ["make", "-j2", "-C", str(SOURCE), "host", "host-test", f"OUT={out}"], capture_output=True, text=True
-    )
-    if result.returncode != 0:
-        pytest.fail(f"make host host-test failed (needs gcc and libssl-dev):\n{result.stdout}\n{result.stderr}")
-    return out
 
 
 class Codec:
@@ -630,3 +616,12 @@ def test_the_c_and_python_session_rules_agree(codec: Codec, ops: list[tuple], rn
         answer = json.loads(codec.ask(f"session-handle {KEY.hex()} {now} {data.hex()}"))
         assert EVENTS[type(agent.handle(data, now))] == answer["event"]
         assert python_state(agent) == answer["state"]
+
+
+def test_the_c_mac_is_hmac_sha256_truncated_for_every_length(codec):
+    """Our SHA-256 and HMAC (no libcrypto) against Python's, across every padding case and block boundary."""
+    rng = random.Random(11)
+    for length in range(0, 301):
+        key, data = rng.randbytes(32), rng.randbytes(length)
+        expected = hmac.new(key, data, hashlib.sha256).digest()[: p.MAC_LEN]
+        assert codec.ask(f"mac {key.hex()} {data.hex()}".strip()) == expected.hex(), length

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import socket
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -158,9 +159,32 @@ def zenoh_config(
     return config
 
 
-def open_client(hub: str, credentials: tuple[str, str] | None = None, tls: Tls | None = None) -> zenoh.Session:
-    """A client session to the hub at endpoint `hub` (e.g. "tcp/127.0.0.1:7447", or "tls/HOST:PORT" with `tls`)."""
-    return zenoh.open(zenoh_config("client", connect=[hub], credentials=credentials, tls=tls))
+class ConnectStopped(KeyboardInterrupt):
+    """A process was told to stop (its `stop` event set by a signal) before its hub answered; an interrupt."""
+
+
+# ms one attempt to open a session waits for the hub before it is tried again
+_OPEN_ATTEMPT_MS = 500
+
+
+def open_client(hub: str, credentials: tuple[str, str] | None = None, tls: Tls | None = None,
+                stop: threading.Event | None = None) -> zenoh.Session:
+    """A client session to the hub at endpoint `hub` (e.g. "tcp/127.0.0.1:7447", or "tls/HOST:PORT" with `tls`).
+
+    It waits for the hub as long as it takes, in attempts of _OPEN_ATTEMPT_MS: Zenoh's open
+    blocks in native code, where Python runs no signal handler, so between attempts a SIGTERM
+    is handled, and once it has set `stop` the wait ends with ConnectStopped. (Opening in a
+    helper thread instead left sessions that did not reconnect after a hub restart.)
+    """
+    config = zenoh_config("client", connect=[hub], credentials=credentials, tls=tls,
+                          extra={"connect/timeout_ms": _OPEN_ATTEMPT_MS, "connect/exit_on_failure": True})
+    while True:
+        try:
+            return zenoh.open(config)
+        except zenoh.ZError:
+            if stop is not None and stop.is_set():
+                raise ConnectStopped(f"stopped before the hub at {hub} answered") from None
+            # not up yet (or refused us): try again
 
 
 def open_router(listen: list[str], connect: list[str]) -> zenoh.Session:
