@@ -95,18 +95,6 @@ def test_console_script_exit_status(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_demo_is_a_live_launch_of_the_connectivity_swarm(tmp_path: Path) -> None:
-    from swarmrt.drivers.live.session import free_loopback_port
-
-    out = tmp_path / "demo"
-    status = main(["demo", "--duration", "3", "--listen", f"tcp/127.0.0.1:{free_loopback_port()}", "--out", str(out)])
-    assert status == 0
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["robots"] == 6 and summary["live_robots_reported"] == 6 and summary["script_errors"] == 0
-    # The demo config starts inside the safe set (lambda2 >= 0.2) with epsilon = 0.1.
-    assert summary["lambda2_min"] >= 0.1
-
-
 def test_a_bundled_name_runs_the_example_and_a_file_of_that_name_wins(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                                       capsys: pytest.CaptureFixture[str]) -> None:
     monkeypatch.chdir(tmp_path)

@@ -112,3 +112,5 @@ def test_the_wheel_runs_demo_sweep_and_hub_from_an_empty_directory(tmp_path: Pat
     demo = _run([swarmrt, "demo", "--duration", "2", "--listen", f"tcp/127.0.0.1:{free_loopback_port()}"], work, env).stdout
     summary = dict(line.split(maxsplit=1) for line in demo.splitlines() if line.startswith("  "))
     assert summary["robots"] == "6" and summary["live_robots_reported"] == "6" and summary["script_errors"] == "0"
+    # The demo config starts inside the safe set (lambda2 >= 0.2) with epsilon = 0.1, as the README says.
+    assert float(summary["lambda2_min"]) >= 0.1
