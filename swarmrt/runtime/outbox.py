@@ -65,10 +65,12 @@ class Outbox:
         if replaces is None:
             replaces = next(self._serial)
         else:
+            # The lane a key was last queued in; `pack` leaves it behind (it may name a lane
+            # the key has since left), so the entry there is dropped only if still waiting.
             previous_lane = self._lane_of.get(replaces)
             if previous_lane != lane:
                 if previous_lane is not None:
-                    del self._lanes[previous_lane][replaces]
+                    self._lanes[previous_lane].pop(replaces, None)
                 self._lane_of[replaces] = lane
         self._lanes[lane][replaces] = (encoded, message, entry)
         return len(encoded)
@@ -93,11 +95,9 @@ class Outbox:
                 chosen.append(encoded)
                 messages.append(message)
                 taken.append(key)
-            if lane_number == _PUT_LANE and len(taken) >= RUN_MIN:
-                puts = _put_runs(len(messages) - len(taken), [lane[key] for key in taken])
-            for key in taken:
-                del lane[key]
-                self._lane_of.pop(key, None)
+            items = list(map(lane.pop, taken))
+            if lane_number == _PUT_LANE and len(items) >= RUN_MIN:
+                puts = _put_runs(len(messages) - len(items), items)
             if lane:
                 break  # strict priority: a waiting message is not overtaken by a lower lane
         self.sent = Packet(sender, seq, float(send_time), tuple(messages), tuple(chosen), puts)
