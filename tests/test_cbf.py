@@ -53,8 +53,9 @@ def least_violation(G, h, connectivity_rows=1):
 
 @pytest.mark.parametrize("fallback", ["stop", "relax"])
 def test_solutions_are_feasible_optimal_and_infeasibility_is_real(fallback):
+    """METHOD.md's rows as they are (alpha = identity)."""
     rng = np.random.default_rng(0)
-    qp = ConnectivityQP(5, gamma=GAMMA, d_min=D_MIN, u_max=U_MAX, fallback=fallback)
+    qp = ConnectivityQP(5, gamma=GAMMA, d_min=D_MIN, u_max=U_MAX, fallback=fallback, alpha="identity")
     regimes = []
     for _ in range(400):
         instance = random_instance(rng)
@@ -90,6 +91,36 @@ def test_solutions_are_feasible_optimal_and_infeasibility_is_real(fallback):
     assert regimes.count(Regime.EXACT) > 150 and len(regimes) - regimes.count(Regime.EXACT) > 50
 
 
+def test_saturated_alpha_changes_only_the_rows_no_command_could_meet():
+    """Where METHOD.md's QP is feasible the saturated one gives the same command bit for bit; where
+    only the speed limit made it infeasible, the capped row is feasible and gives the relaxed command."""
+    rng = np.random.default_rng(3)
+    options = dict(gamma=GAMMA, d_min=D_MIN, u_max=U_MAX)
+    identity, saturated = ConnectivityQP(5, alpha="identity", **options), ConnectivityQP(5, **options)
+    rescued = 0
+    for _ in range(300):
+        instance = random_instance(rng)
+        plain, capped = identity.solve(**instance), saturated.solve(**instance)
+        if plain.regime == Regime.EXACT:
+            assert capped.regime == Regime.EXACT and not capped.saturated
+            np.testing.assert_array_equal(capped.u, plain.u)
+        elif capped.regime == Regime.EXACT:
+            rescued += 1
+            assert capped.saturated and plain.regime == Regime.RELAXED
+            np.testing.assert_allclose(capped.u, plain.u, atol=1e-9)
+            # The capped row: lambda2 rises as fast as the polygon allows along the gradient.
+            G, h = constraint_rows(instance["lambda2"], instance["epsilon"], instance["gradient"],
+                                   instance["rel_neighbors"], instance["share"])
+            assert np.all(G[1:] @ capped.u >= h[1:] - TOLERANCE * np.linalg.norm(G[1:], axis=1))
+            norm = np.linalg.norm(G[0])
+            if norm > 1e-12:
+                corners = U_MAX * np.column_stack([np.cos(np.pi * (2 * np.arange(8) + 1) / 8), np.sin(np.pi * (2 * np.arange(8) + 1) / 8)])
+                assert G[0] / norm @ capped.u == pytest.approx(np.max(corners @ (G[0] / norm)), abs=1e-6)
+        else:
+            assert capped.regime == plain.regime
+    assert rescued > 20
+
+
 def feasibility_margin(G, h):
     """Largest t (capped at 1) such that some u has G u >= h + t |G| row by row: an LP."""
     unit_G = G / np.linalg.norm(G, axis=1, keepdims=True)
@@ -103,7 +134,7 @@ def test_one_object_through_thousands_of_unrelated_problems_fails_only_on_sliver
     """Warm start carried across wildly different problems must not cost correct answers."""
     rng = np.random.default_rng(7)
     # The exact solver alone (the relaxed one is checked against an LP above, on 400 problems).
-    qp = ConnectivityQP(10, gamma=GAMMA, d_min=D_MIN, u_max=U_MAX, fallback="stop")
+    qp = ConnectivityQP(10, gamma=GAMMA, d_min=D_MIN, u_max=U_MAX, fallback="stop", alpha="identity")
     for _ in range(7000):
         rel = rng.normal(scale=0.5, size=(rng.integers(0, 10), 2))
         gradient = rng.normal(size=2) * 10.0 ** rng.uniform(-8, 1)
@@ -164,14 +195,19 @@ def test_speed_polygon_is_inscribed():
 
 
 def test_below_epsilon_out_of_reach_the_robot_climbs_lambda2_at_full_speed():
-    """h < 0 and the exact CBF infeasible: the relaxed command increases lambda2 as fast as the speed polygon allows."""
+    """h < 0 and METHOD.md's row out of reach: relaxed (alpha identity) or capped (saturated), the
+    command increases lambda2 as fast as the speed polygon allows."""
     gradient = np.array([0.01, 0.0])
-    result = ConnectivityQP(4).solve(np.array([-0.1, 0.05]), 0.0, 0.5, gradient, np.zeros((0, 2)), share=1.0)
+    problem = (np.array([-0.1, 0.05]), 0.0, 0.5, gradient, np.zeros((0, 2)))
+    result = ConnectivityQP(4, alpha="identity").solve(*problem, share=1.0)
     assert result.regime == Regime.RELAXED and result.connectivity_active
     assert gradient @ result.u > 0, "lambda2 must rise"
     assert result.u[0] == pytest.approx(U_MAX * np.cos(np.pi / 8), abs=1e-5)  # the polygon's face along the gradient
     assert result.violation == pytest.approx(0.5 / 0.01 - U_MAX * np.cos(np.pi / 8), abs=1e-5)
-    stopped = ConnectivityQP(4, fallback="stop").solve(np.array([-0.1, 0.05]), 0.0, 0.5, gradient, np.zeros((0, 2)), share=1.0)
+    capped = ConnectivityQP(4).solve(*problem, share=1.0)
+    assert capped.regime == Regime.EXACT and capped.saturated and capped.violation == 0.0
+    np.testing.assert_allclose(capped.u, [U_MAX * np.cos(np.pi / 8), 0.05], atol=1e-9)  # closest to u_des on that face
+    stopped = ConnectivityQP(4, fallback="stop", alpha="identity").solve(*problem, share=1.0)
     assert stopped.regime == Regime.STOPPED and not stopped.connectivity_active
     np.testing.assert_array_equal(stopped.u, 0.0)
 
@@ -194,9 +230,13 @@ def test_squeezed_between_neighbours_the_robot_backs_out_of_the_worst_overlap():
 
 
 def test_zero_gradient_below_margin_is_relaxed_to_the_desire():
-    result = ConnectivityQP(4).solve(np.array([0.1, 0.0]), 0.0, 0.3, np.zeros(2), np.zeros((0, 2)))
+    """No gradient, no way to raise lambda2: relaxed (identity), or asked nothing (saturated)."""
+    result = ConnectivityQP(4, alpha="identity").solve(np.array([0.1, 0.0]), 0.0, 0.3, np.zeros(2), np.zeros((0, 2)))
     assert result.regime == Regime.RELAXED
     np.testing.assert_allclose(result.u, [0.1, 0.0], atol=1e-5)
+    capped = ConnectivityQP(4).solve(np.array([0.1, 0.0]), 0.0, 0.3, np.zeros(2), np.zeros((0, 2)))
+    assert capped.regime == Regime.EXACT and capped.saturated
+    np.testing.assert_array_equal(capped.u, [0.1, 0.0])
 
 
 def test_non_finite_data_stops_the_robot():
@@ -224,6 +264,8 @@ def test_bad_shapes_raise_value_errors_naming_the_argument():
         ConnectivityQP(4, sides=2)
     with pytest.raises(ValueError, match="fallback"):
         ConnectivityQP(4, fallback="hope")
+    with pytest.raises(ValueError, match="alpha"):
+        ConnectivityQP(4, alpha="linear")
 
 
 def test_default_epsilon_and_share_come_from_the_constructor():

@@ -90,7 +90,7 @@ def test_each_robot_logs_its_estimate_and_qp_outcome() -> None:
     sim = disconnecting_run(1, "off", 0.0, duration=3.0)
     logged = Counter((robot, name) for _t, robot, name, _v in sim.recorder.rows if robot is not None)
     for robot in range(5):
-        for name in ("lambda2_estimate", "qp_regime", "qp_violation", "connectivity_active", "known_keys", "mean_age"):
+        for name in ("lambda2_estimate", "qp_regime", "qp_saturated", "qp_violation", "connectivity_active", "known_keys", "mean_age"):
             assert logged[(robot, name)] == sim.steps_total
     regimes = Counter(v for _t, _r, name, v in sim.recorder.rows if name == "qp_regime")
     # Numbers, so a viewer can plot them.
@@ -179,19 +179,22 @@ def test_a_covering_robot_places_robots_it_cannot_hear_from_their_shared_positio
     assert any(np.linalg.norm(position - robot2) < 0.05 for position in others[1:])
 
 
-@pytest.mark.parametrize("fallback", ["relax", "stop"])
-def test_the_readme_example_below_epsilon_recovers_instead_of_freezing(fallback: str) -> None:
+@pytest.mark.parametrize("fallback, alpha", [("relax", "saturated"), ("stop", "identity")])
+def test_the_readme_example_below_epsilon_recovers_instead_of_freezing(fallback: str, alpha: str) -> None:
     """Issue 14: 8 robots, pymunk, epsilon 0.3, the default random start (true lambda2 0.048)."""
     tree = {"run": {"robots": 8, "duration": 3.5}, "world": {"kind": "pymunk"},
-            "params": {"epsilon": 0.3, "fallback": fallback}}
+            "params": {"epsilon": 0.3, "fallback": fallback, "alpha": alpha}}
     sim = LockstepSim(SCRIPT, validate(tree), Recorder(events_to=None))
     sim.run(progress=False)
     _, truth = sim.recorder.series("lambda2")
     regimes = Counter(v for _t, _r, name, v in sim.recorder.rows if name == "qp_regime")
+    saturated = sum(v for _t, _r, name, v in sim.recorder.rows if name == "qp_saturated")
     assert truth[0] < 0.05
     if fallback == "relax":
-        # Measured: lambda2 reaches 0.3 after 2.6 s; no robot is ever stopped by its QP.
-        assert regimes[Regime.STOPPED] == 0 and regimes[Regime.RELAXED] > 0
+        # Measured: lambda2 reaches 0.3 after 2.6 s; no robot is ever stopped by its QP. The climb
+        # from below epsilon is the saturated CBF (each robot asked what its speed allows), not a fallback.
+        assert regimes[Regime.STOPPED] == 0 and saturated > 0
+        assert regimes[Regime.EXACT] > 0.97 * sum(regimes.values())
         assert max(truth) >= 0.3
     else:
         # The paper's rule (zero velocity when infeasible) freezes the swarm below epsilon.

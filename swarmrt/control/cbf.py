@@ -11,9 +11,20 @@ data and OSQP's warm start. Variables: the robot's velocity u (2,). Rows of the 
 Each connectivity and collision row is scaled to unit length before it reaches OSQP, so every
 bound and every violation is a distance in velocity space (m/s).
 
+Below epsilon (h = lambda2 - epsilon < 0) the METHOD.md row asks lambda2 to rise at the rate -h,
+the class-K function alpha(h) = h, whatever the robot can do. With `alpha="saturated"` (default)
+a robot is asked at most what it can deliver: its connectivity bound is capped at the speed
+polygon's reach along the row, max over |u| in the polygon of grad . u / |grad|, i.e.
+alpha_i(h) = max(h, -reach_i / share) with reach_i that rate for robot i's own gradient. An
+extended class-K function saturated at the robot's own limit: where the METHOD.md row was
+feasible for the speed polygon it is unchanged (a bound is capped only where it exceeded what
+any command could give), and below epsilon lambda2 still rises as fast as the limits allow.
+`alpha="identity"` is the METHOD.md row everywhere.
+
 The QP always answers with the least-violating command, in this order of priority (`Regime`):
 
-    EXACT      the exact CBF QP above is feasible: its optimum.
+    EXACT      the exact CBF QP above is feasible: its optimum (`QPResult.saturated` says
+               whether a connectivity bound was capped).
     RELAXED    it is not (h < 0 and the speed box cannot make lambda2 rise fast enough, a robot
                with a tiny gradient, lambda2 close to lambda3): among the commands that keep the
                collision and speed rows, those that miss the connectivity rows by the least
@@ -32,7 +43,11 @@ With `fallback="stop"` an infeasible exact QP gives STOPPED, as in the paper.
 
 The relaxed problems are lexicographic linear programs in the plane, solved exactly by
 enumerating vertices (`_lexicographic`): no iterations and no penalty weight to tune (OSQP, an
-ADMM solver, stalled at its iteration limit on slack formulations of them).
+ADMM solver, stalled at its iteration limit on slack formulations of them). Feasibility is
+checked the same way before OSQP is asked: OSQP solves the exact QP only when it has a
+solution (it used to spend up to thousands of iterations proving an infeasible one), and a
+saturated problem, whose feasible set can be a single vertex of the polygon where ADMM
+converges slowly, is solved by the same exact geometry.
 
 OSQP fixes the sparsity pattern at setup while the neighbor count changes every step, so the
 collision rows are preallocated (dense pattern) and unused ones are disabled with bounds
@@ -66,6 +81,7 @@ class Regime(IntEnum):
 
 
 FALLBACKS = ("relax", "stop")  # what an infeasible exact QP gives (ConnectivityQP's fallback)
+ALPHAS = ("saturated", "identity")  # the connectivity row's class-K function below epsilon (ConnectivityQP's alpha)
 
 # The legend of `qp_regime` (docs/connectivity.md, the viewer's panel title).
 REGIME_NAMES = {regime.value: regime.name.lower() for regime in Regime}
@@ -78,6 +94,7 @@ class QPResult:
     regime: see `Regime`. u satisfies every row within tolerance for EXACT; the collision and
     speed rows for RELAXED; the speed rows for SQUEEZED; u is zero for STOPPED.
     violation: how far u misses the connectivity rows (m/s, 0 for EXACT).
+    saturated: a connectivity bound was capped at what the speed polygon allows (alpha="saturated").
     """
 
     u: np.ndarray
@@ -85,6 +102,7 @@ class QPResult:
     connectivity_active: bool
     iterations: int
     violation: float = 0.0
+    saturated: bool = False
 
 
 class ConnectivityQP:
@@ -103,6 +121,9 @@ class ConnectivityQP:
         (m/s), since every row is normalized to unit length.
     fallback: "relax" (the least-violating command, module docstring) or "stop" (the paper:
         an infeasible QP commands zero).
+    alpha: "saturated" (a connectivity bound capped at what the robot can deliver, module
+        docstring) or "identity" (METHOD.md's alpha(h) = h). The paper is alpha="identity",
+        fallback="stop".
     """
 
     def __init__(
@@ -117,6 +138,7 @@ class ConnectivityQP:
         max_neighbors: int = 16,
         tolerance: float = 1e-6,
         fallback: Literal["relax", "stop"] = "relax",
+        alpha: Literal["saturated", "identity"] = "saturated",
     ) -> None:
         if n_robots < 1:
             raise ValueError(f"n_robots must be >= 1, got {n_robots!r}")
@@ -131,6 +153,8 @@ class ConnectivityQP:
             raise ValueError(f"max_neighbors must be >= 1, got {max_neighbors!r}")
         if fallback not in FALLBACKS:
             raise ValueError(f"fallback must be one of {FALLBACKS}, got {fallback!r}")
+        if alpha not in ALPHAS:
+            raise ValueError(f"alpha must be one of {ALPHAS}, got {alpha!r}")
         self.n_robots = int(n_robots)
         self.gamma = float(gamma)
         self.d_min = float(d_min)
@@ -138,9 +162,12 @@ class ConnectivityQP:
         self.epsilon = float(epsilon)
         self.tolerance = float(tolerance)
         self.fallback = fallback
+        self.alpha = alpha
         angles = 2.0 * np.pi * np.arange(sides) / sides
         self._polygon_normals = np.column_stack([np.cos(angles), np.sin(angles)])
         self._polygon_offset = self.u_max * np.cos(np.pi / sides)
+        corners = angles + np.pi / sides  # where neighbouring faces meet, on the circle |u| = u_max
+        self._polygon_corners = self.u_max * np.column_stack([np.cos(corners), np.sin(corners)])
         self._build(int(max_neighbors))
 
     @property
@@ -210,9 +237,18 @@ class ConnectivityQP:
         degenerate = norms < 1e-12
         demanding = degenerate & (bounds > self.tolerance)  # no direction, yet it asks for motion
         rows[degenerate], norms[degenerate] = 0.0, 1.0
-        bounds[degenerate & ~demanding] = -np.inf
         rows /= norms[:, None]
         bounds /= norms
+        m = self._connectivity_rows
+        saturated = np.zeros(len(bounds), dtype=bool)
+        if self.alpha == "saturated":
+            # The fastest rise along each connectivity row that a command in the polygon gives (m/s);
+            # a robot without a gradient can give none, so its row asks for nothing.
+            reach = np.where(degenerate[:m], 0.0, np.max(rows[:m] @ self._polygon_corners.T, axis=1))
+            saturated[:m] = bounds[:m] > reach
+            bounds[:m] = np.minimum(bounds[:m], reach)
+            demanding[:m] = False
+        bounds[degenerate & ~demanding] = -np.inf
         self._matrix[1 : 1 + self._capacity] = 0.0
         self._lower[1 : 1 + self._capacity] = -np.inf
         self._matrix[active] = rows
@@ -220,26 +256,45 @@ class ConnectivityQP:
 
         # A demanding degenerate row, or a half-plane that misses the speed disk (hence the
         # inscribed polygon too), makes the exact QP infeasible without asking OSQP.
+        capped = bool(saturated.any())
         iterations = 0
-        if not demanding.any() and not (bounds > self.u_max).any():
-            # The QP's optimum is u_des itself whenever u_des is feasible: skip the solver then.
-            if self._satisfied(u_des):
-                return QPResult(u_des.copy(), Regime.EXACT, self._connectivity_active(u_des), 0)
+        possible = not demanding.any() and not (bounds > self.u_max).any()
+        # The QP's optimum is u_des itself whenever u_des is feasible: skip the solver then.
+        if possible and self._satisfied(u_des):
+            return QPResult(u_des.copy(), Regime.EXACT, self._connectivity_active(u_des), 0, saturated=capped)
+        feasible = possible and self._feasible()
+        if feasible and not capped:
             u, iterations = self._solve_exact(u_des)
             if u is not None:
                 return QPResult(u, Regime.EXACT, self._connectivity_active(u), iterations)
-        if self.fallback == "stop":
+        else:
+            self._restart()  # as after a failed solve: the next exact problem starts cold, as it always did
+        if not feasible and self.fallback == "stop":
             return _stopped(iterations)
-        # Priorities: speed polygon (hard), then collision rows, then connectivity rows.
-        m = self._connectivity_rows
+        # Priorities: speed polygon (hard), then collision rows, then connectivity rows. On a
+        # feasible problem both levels hold and this is the exact optimum, computed exactly.
         collision_rows = np.isfinite(bounds[m:])
         u, (collision_violation, _) = _lexicographic(
             -self._polygon_normals, np.full(len(self._polygon_normals), -self._polygon_offset),
             [(rows[m:][collision_rows], bounds[m:][collision_rows]), (rows[:m], bounds[:m])],
             u_des,
         )
+        violation = self._connectivity_violation(u)
+        if feasible and collision_violation <= self.tolerance and violation <= self.tolerance:
+            return QPResult(u, Regime.EXACT, self._connectivity_active(u), iterations, saturated=capped)
+        if self.fallback == "stop":
+            return _stopped(iterations)
         regime = Regime.RELAXED if collision_violation <= self.tolerance else Regime.SQUEEZED
-        return QPResult(u, regime, True, iterations, self._connectivity_violation(u))  # iterations: the exact attempt
+        return QPResult(u, regime, True, iterations, violation, saturated=capped)  # iterations: the exact attempt
+
+    def _feasible(self) -> bool:
+        """Whether the exact rows and the speed polygon have a common point, within the tolerance
+        OSQP's answers are accepted with: a vertex of the (bounded) polygon they cut out."""
+        rows = np.isfinite(self._lower)
+        upper = np.isfinite(self._upper)
+        lines = np.vstack([self._matrix[rows], -self._matrix[upper]])
+        offsets = np.concatenate([self._lower[rows], -self._upper[upper]]) - self.tolerance
+        return len(_vertices(lines, offsets, lines, offsets)) > 0
 
     def _solve_exact(self, u_des: np.ndarray) -> tuple[np.ndarray | None, int]:
         """OSQP on the exact rows: (u, iterations), u None when it is infeasible or OSQP fails."""
@@ -255,11 +310,14 @@ class ConnectivityQP:
                 return u, iterations
             # A stalled run or an infeasibility certificate leaves iterates (and an adapted rho)
             # that are a bad start for this problem or the next one: restart from scratch.
-            self._solver.warm_start(x=np.zeros(_VARIABLES), y=np.zeros(len(self._lower)))
-            self._solver.update_settings(rho=_RHO)
+            self._restart()
             if status == osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE:
                 break
         return None, iterations
+
+    def _restart(self) -> None:
+        self._solver.warm_start(x=np.zeros(_VARIABLES), y=np.zeros(len(self._lower)))
+        self._solver.update_settings(rho=_RHO)
 
     def _violation(self, u: np.ndarray) -> np.ndarray:
         values = self._matrix @ u

@@ -28,14 +28,17 @@ of lambda2 (up to 3), so a near-repeated lambda2 cannot slide down unseen; split
 ["even" | "gradient"]: the global constraint split 1/N (the paper), or in proportion to
 each robot's bound on its gradient's norm, so robots that can do little are asked little.
 fallback ["relax" | "stop"]: what an infeasible exact QP gives, the least-violating command
-or (the paper) zero velocity. neighbor_hold [0.25] (s): a neighbour not heard in this step
+or (the paper) zero velocity. alpha ["saturated" | "identity"]: below epsilon, ask lambda2 to
+rise only as fast as this robot's speed limit lets it (the connectivity bound capped at what the
+speed polygon can give along the gradient), or at the rate epsilon - lambda2 whatever it can do
+(the paper; swarmrt.control.cbf). neighbor_hold [0.25] (s): a neighbour not heard in this step
 still counts if heard that recently (measure_neighbors); 0 uses only this step's packets.
 Heuristic "constant" inflates every distance with the same tau, as in the paper;
 "age" uses each pair's own age (0 for this robot's own measurements) instead.
 Needs positioning (robot.pose): the QP works in the world frame.
 
 Logged every step (numbers): lambda2_estimate, qp_regime (swarmrt.control.cbf.Regime: 0 exact,
-1 relaxed, 2 squeezed, 3 stopped), qp_violation (m/s the command misses the connectivity rows
+1 relaxed, 2 squeezed, 3 stopped), qp_saturated (1 when the connectivity bound was capped), qp_violation (m/s the command misses the connectivity rows
 by), connectivity_active, and the distance rows it holds: known_keys, mean_age (s).
 """
 
@@ -43,7 +46,7 @@ import math
 
 import numpy as np
 
-from swarmrt.control.cbf import FALLBACKS, ConnectivityQP
+from swarmrt.control.cbf import ALPHAS, FALLBACKS, ConnectivityQP
 from swarmrt.control.connectivity import edge_weights, eigen_cluster, gradient_norm_bounds, inflate, lambda2_gradient
 from swarmrt.control.coverage import arena_polygon, lloyd_velocity, voronoi_cell
 from swarmrt.control.shared_distances import encode_row, merge_views
@@ -78,6 +81,7 @@ def init(robot):
         eigen_gap=p.get("eigen_gap", 0.0),
         split=p.get("split", "even"),
         fallback=p.get("fallback", "relax"),
+        alpha=p.get("alpha", "saturated"),
         neighbor_hold=p.get("neighbor_hold", 0.25),
     )
     if settings["heuristic"] not in HEURISTICS:
@@ -88,6 +92,8 @@ def init(robot):
         raise ValueError(f"params.split must be one of {SPLITS}, got {settings['split']!r}")
     if settings["fallback"] not in FALLBACKS:
         raise ValueError(f"params.fallback must be one of {FALLBACKS}, got {settings['fallback']!r}")
+    if settings["alpha"] not in ALPHAS:
+        raise ValueError(f"params.alpha must be one of {ALPHAS}, got {settings['alpha']!r}")
     if settings["behavior"] == "coverage":
         if "sensing_radius" not in p or "arena" not in p:
             raise ValueError('behavior = "coverage" needs params.sensing_radius (m) and params.arena = [w, h]')
@@ -99,6 +105,7 @@ def init(robot):
         u_max=settings["u_max"],
         epsilon=settings["epsilon"],
         fallback=settings["fallback"],
+        alpha=settings["alpha"],
     )
 
 
@@ -190,6 +197,7 @@ def step(robot):
     robot.set_velocity(float(result.u[0]), float(result.u[1]))
     robot.log("lambda2_estimate", float(lambdas[0]))
     robot.log("qp_regime", int(result.regime))
+    robot.log("qp_saturated", int(result.saturated))
     robot.log("qp_violation", result.violation)
     robot.log("connectivity_active", result.connectivity_active)
     robot.log("known_keys", len(shared))
