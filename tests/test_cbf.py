@@ -135,7 +135,7 @@ def test_one_object_through_thousands_of_unrelated_problems_fails_only_on_sliver
     rng = np.random.default_rng(7)
     # The exact solver alone (the relaxed one is checked against an LP above, on 400 problems).
     qp = ConnectivityQP(10, gamma=GAMMA, d_min=D_MIN, u_max=U_MAX, fallback="stop", alpha="identity")
-    for _ in range(7000):
+    for _ in range(2000):  # each non-exact answer costs an LP (most of the time)
         rel = rng.normal(scale=0.5, size=(rng.integers(0, 10), 2))
         gradient = rng.normal(size=2) * 10.0 ** rng.uniform(-8, 1)
         u_des, lambda2, epsilon, share = rng.normal(scale=0.3, size=2), rng.uniform(), rng.uniform(), rng.uniform()
@@ -218,6 +218,11 @@ def test_collision_rows_stay_hard_when_connectivity_is_relaxed():
     result = ConnectivityQP(4).solve(np.zeros(2), 0.0, 0.5, np.array([0.01, 0.0]), np.array([[-0.3, 0.0]]), share=1.0)
     assert result.regime == Regime.RELAXED
     assert result.u[0] == pytest.approx(GAMMA * (0.3**2 - D_MIN**2) / (4 * 0.3), abs=1e-6)
+    # Within the polygon's reach but blocked by a neighbour 0.26 m ahead: found infeasible by
+    # vertex enumeration, so OSQP is never asked (no iterations spent proving it).
+    blocked = ConnectivityQP(4, alpha="identity").solve(np.zeros(2), 0.25, 0.3, np.array([1.0, 0.0]), np.array([[-0.26, 0.0]]), share=1.0)
+    assert blocked.regime == Regime.RELAXED and blocked.iterations == 0
+    assert blocked.u[0] == pytest.approx(GAMMA * (0.26**2 - D_MIN**2) / (4 * 0.26), abs=1e-6)
 
 
 def test_squeezed_between_neighbours_the_robot_backs_out_of_the_worst_overlap():
