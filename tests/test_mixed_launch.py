@@ -5,8 +5,12 @@ shared machine), so each claim is one run:
 - `test_a_mixed_swarm_runs_connectivity_with_tracked_poses`: 3 fake Kheperas (robots 0-2,
   in this test's process), the NatNet emulator driven by their true poses, 3 bridges, 2
   pymunk robots, the hub and the connectivity script for 30 s, recorded. Mid-run robot 1
-  goes untracked for 2 s, and later robot 2's emulator dies.
-- `test_a_sigkilled_launcher_leaves_every_real_robot_stopped`: kill -9 the launcher; the
+  goes untracked for 2 s, later robot 2's emulator dies, and then the capture stream
+  stops for 3.5 s (the real robots stand still) and resumes.
+- `test_a_real_robot_that_is_not_ready_stops_the_launch_with_its_name`: no agent answers,
+  or motion capture does not see the robot's rigid body.
+- `test_a_sigkilled_launcher_leaves_every_real_robot_stopped`: a secure launch (every
+  process logged in as its role, motion capture as `mocap`); kill -9 the launcher; the
   robot processes die with it and the emulated robot's watchdog stops it.
 """
 
@@ -32,10 +36,10 @@ from swarmrt.bodies.fake_khepera import FakeKheperas, truth_name
 from swarmrt.bundled import SCRIPTS
 from swarmrt.config import validate
 from swarmrt.drivers.live import launcher as launcher_module
-from swarmrt.drivers.live.launcher import Launch, write_toml
+from swarmrt.drivers.live.launcher import Launch, LaunchError, write_toml
 from swarmrt.drivers.live.robots_file import load_robots_file
 from swarmrt.drivers.live.session import free_loopback_port
-from swarmrt.mocap.fake_motive import FakeMotive, TruthListener
+from swarmrt.mocap.fake_motive import FakeMotive, TruthListener, still
 
 pytestmark = pytest.mark.slow
 
@@ -109,7 +113,8 @@ def _series(chunks, path: str, component: str) -> list[tuple[float, list]]:
 
 def test_a_mixed_swarm_runs_connectivity_with_tracked_poses(tmp_path, key_file, monkeypatch):
     monkeypatch.setattr(launcher_module, "STARTUP_BASE", 150.0)  # 9 processes importing numpy on a shared 2-core machine
-    duration, untrack_at, kill_at = 30.0, 8.0, 18.0
+    duration, untrack_at, kill_at, stream_stop, stream_resume = 30.0, 8.0, 18.0, 22.0, 25.5
+    still: dict[str, np.ndarray] = {}
     config = validate({
         "run": {"robots": 5, "duration": duration, "seed": 1},
         "world": {"kind": "pymunk", "layout": "explicit", "positions": START},
@@ -129,6 +134,13 @@ def test_a_mixed_swarm_runs_connectivity_with_tracked_poses(tmp_path, key_file, 
             fleet.motive.untrack(truth_name(1), 2.0)
             time.sleep(max(0.0, launch.epoch + kill_at - time.time()))
             fleet.kill(2)
+            time.sleep(max(0.0, launch.epoch + stream_stop - time.time()))
+            fleet.motive.stop_stream()
+            # Lost after the staleness time (0.5 s); then the scripts hold their robots still.
+            for label, at in (("from", stream_stop + 1.2), ("to", stream_resume - 0.2)):
+                time.sleep(max(0.0, launch.epoch + at - time.time()))
+                still[label] = np.vstack([fleet.fleets[r].poses() for r in (0, 1)])
+            fleet.motive.resume_stream()
         finally:
             runner.join(120)
         assert not runner.is_alive()
@@ -138,13 +150,24 @@ def test_a_mixed_swarm_runs_connectivity_with_tracked_poses(tmp_path, key_file, 
     # The true lambda2 is recorded from the tracked and simulated poses, all five robots most of the run.
     times, lambda2 = launch.recorder.series("lambda2")
     _, observed = launch.recorder.series("robots_observed")
-    assert len(lambda2) >= 0.8 * duration * config.run.rate and min(lambda2) > 0
+    assert len(lambda2) >= 0.8 * duration * config.run.rate and len(observed) == len(lambda2)
+    assert min(value for value, n in zip(lambda2, observed) if n == 5) > 0  # connected whenever all five are known
     untracked = [n for t, n in zip(times, observed) if untrack_at + 0.5 < t < untrack_at + 1.5]
     assert untracked and set(untracked) == {4}  # robot 1 withdrawn while untracked
-    assert observed[-1] == 5 and observed.count(5) >= 0.7 * len(observed)
-    events = [(robot, text) for _, robot, text in launch.recorder.events]
-    assert (1, "lost by motion capture: no range and bearing, no pose") in events
-    assert (1, "tracked by motion capture again") in events
+    assert observed[-1] == 5 and observed.count(5) >= 0.6 * len(observed)  # all tracked again at the end
+    events = [(t, robot, text) for t, robot, text in launch.recorder.events]
+    texts = [(robot, text) for _, robot, text in events]
+    assert (1, "lost by motion capture: no range and bearing, no pose") in texts
+    assert (1, "tracked by motion capture again") in texts
+    # Robot 2's emulator died: its robot process reported the silent robot, and the launcher logged it.
+    assert any(robot == 2 and text.startswith("body fault: no telemetry from the Khepera") and t > kill_at
+               for t, robot, text in events), events
+    assert summary["live_body_faults"] == [2]
+    # The stream stopped: reported, every real robot lost, standing still until it resumed, tracked again after.
+    assert any(robot is None and text == "the motion-capture stream stopped" and stream_stop < t < stream_resume
+               for t, robot, text in events), events
+    assert np.allclose(still["from"], still["to"], atol=1e-3), (still["from"], still["to"])
+    assert {robot for t, robot, text in events if text == "tracked by motion capture again" and t > stream_resume} >= {0, 1}
     # The real robots moved as their scripts commanded (the emulator's true poses), and so did the simulated ones.
     assert min(moved.values()) > 0.02, moved
     # The robots whose emulator lives went on to the end; robot 2's bridge saw its telemetry stop.
@@ -161,15 +184,52 @@ def test_a_mixed_swarm_runs_connectivity_with_tracked_poses(tmp_path, key_file, 
     assert np.linalg.norm(last[3:] - first[3:], axis=1).min() > 0.02  # the simulated robots moved too
 
 
+@pytest.mark.parametrize("fault", ["no agent", "not tracked"])
+def test_a_real_robot_that_is_not_ready_stops_the_launch_with_its_name(tmp_path, key_file, monkeypatch, fault):
+    monkeypatch.setattr(launcher_module, "TRACK_TIMEOUT", 3.0)
+    key = proto.load_key(key_file)
+    fleet = FakeKheperas([0], [0], key, poses=np.array([START[0]]), watchdog=WATCHDOG)
+    stop = threading.Event()
+    serving = threading.Thread(target=fleet.run, args=(stop,))
+    if fault == "not tracked":
+        serving.start()
+    agent = f"127.0.0.1:{fleet.ports[0]}" if fault == "not tracked" else f"127.0.0.1:{free_loopback_port()}"
+    # Motive streams one rigid body, named as robot 0's only when the robot is to be tracked.
+    streamed = "K99" if fault == "not tracked" else truth_name(0)
+    with FakeMotive({streamed: still(0.4, 0.4)}) as motive:
+        lab = write_toml(tmp_path / "lab.toml", {
+            "robots": [{"id": 0, "body": f"khepera:{agent}", "key_file": "robot.key"}],
+            "mocap": {"source": {"kind": "natnet", "command_port": motive.address[1], "up_axis": "y"},
+                      "bodies": {truth_name(0): 0}}})
+        config = validate({"run": {"robots": 1, "duration": 5.0}, "world": {"kind": "pymunk"}})
+        launch = Launch(SCRIPTS.path("gossip"), config, endpoint=f"tcp/127.0.0.1:{free_loopback_port()}",
+                        status_to=None, robots_file=load_robots_file(lab))
+        try:
+            with pytest.raises(LaunchError) as raised:
+                launch.run()
+        finally:
+            stop.set()
+            if serving.is_alive():
+                serving.join(5)
+            fleet.close()
+    expected = (f"robot 0 (khepera:{agent}) is not ready: its robot process exited with status 2" if fault == "no agent"
+                else f"robot 0 (khepera:{agent}) is not ready: motion capture does not track its rigid body '{truth_name(0)}'")
+    assert str(raised.value).startswith(expected), raised.value
+    assert all(child.process.poll() is not None for child in launch.children)
+
+
 def test_a_sigkilled_launcher_leaves_every_real_robot_stopped(tmp_path, key_file):
     robots = [0, 1]
+    users = tmp_path / "users.txt"  # no world user is needed: no robot is simulated
+    users.write_text("robot0:p0\nrobot1:p1\nobserver:po\nmocap:pm\n")
     config = {"run": {"robots": 2, "duration": 60.0}, "world": {"kind": "pymunk", "layout": "explicit", "positions": START[:2]},
               "params": {"epsilon": 0.1, "N": 2, "behavior": "disconnect", "k": 0.05}}
     with emulators(key_file, robots) as fleet:
         lab = lab_file(tmp_path, fleet, robots, [])
         run = write_toml(tmp_path / "run.toml", config)
         launcher = subprocess.Popen([sys.executable, "-m", "swarmrt.cli", "launch", "connectivity", "--config", str(run),
-                                     "--robots-file", str(lab), "--listen", f"tcp/127.0.0.1:{free_loopback_port()}"],
+                                     "--robots-file", str(lab), "--listen", f"tcp/127.0.0.1:{free_loopback_port()}",
+                                     "--secure", str(users)],
                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         try:
             commanded = lambda: all(fleet.fleets[r].session(r).owner != 0 for r in robots)
