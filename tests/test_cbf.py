@@ -107,7 +107,7 @@ def test_saturated_alpha_changes_only_the_rows_no_command_could_meet():
         elif capped.regime == Regime.EXACT:
             rescued += 1
             assert capped.saturated and plain.regime == Regime.RELAXED
-            np.testing.assert_allclose(capped.u, plain.u, atol=1e-9)
+            np.testing.assert_allclose(capped.u, plain.u, atol=1e-6)
             # The capped row: lambda2 rises as fast as the polygon allows along the gradient.
             G, h = constraint_rows(instance["lambda2"], instance["epsilon"], instance["gradient"],
                                    instance["rel_neighbors"], instance["share"])
@@ -242,6 +242,18 @@ def test_zero_gradient_below_margin_is_relaxed_to_the_desire():
     capped = ConnectivityQP(4).solve(np.array([0.1, 0.0]), 0.0, 0.3, np.zeros(2), np.zeros((0, 2)))
     assert capped.regime == Regime.EXACT and capped.saturated
     np.testing.assert_array_equal(capped.u, [0.1, 0.0])
+
+
+def test_a_vanishing_gradient_far_below_epsilon_still_gets_a_command():
+    """A gradient of 2.5e-11 asked for 0.01: the unit row's bound is 4e8 m/s. The relaxed solver
+    lost the vertex to rounding and raised, which stopped the robot's script (paper-delay, N = 10)."""
+    args = (np.array([0.0421, 0.0270]), 1.23e-05, None, np.array([-2.17e-11, 1.15e-11]),
+            np.array([[0.656, -0.0788], [0.806, -0.373], [0.303, -0.378]]))
+    relaxed = ConnectivityQP(10, epsilon=0.1, alpha="identity").solve(*args, share=0.1)
+    capped = ConnectivityQP(10, epsilon=0.1).solve(*args, share=0.1)
+    assert relaxed.regime == Regime.RELAXED and capped.regime == Regime.EXACT and capped.saturated
+    np.testing.assert_allclose(relaxed.u, capped.u, atol=1e-5)  # full speed along the gradient's direction
+    assert np.linalg.norm(capped.u) == pytest.approx(U_MAX, abs=1e-6)
 
 
 def test_non_finite_data_stops_the_robot():

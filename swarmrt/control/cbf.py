@@ -358,7 +358,10 @@ def _lexicographic(
         points = _vertices(np.vstack([A, G[i] - G[j]]), np.concatenate([b, h[i] - h[j]]), A, b)
         t = float(np.max(h[None, :] - points @ G.T, axis=1).min())
         violations.append(t)
-        A, b = np.vstack([A, G]), np.concatenate([b, h - max(t, 0.0)])
+        # h - t loses the digits of h's magnitude: a row of a 1e-11 gradient asked for 0.01 has
+        # h = 1e9 m/s, and without this slack no vertex would pass `_inside` (empty candidates).
+        rounding = 16.0 * np.finfo(float).eps * np.maximum(np.abs(h), abs(t))
+        A, b = np.vstack([A, G]), np.concatenate([b, h - max(t, 0.0) - rounding])
     if _inside(u_des[None, :], A, b)[0]:
         return u_des.copy(), violations
     norms = np.einsum("ij,ij->i", A, A)
