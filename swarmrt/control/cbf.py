@@ -14,8 +14,8 @@ bound and every violation is a distance in velocity space (m/s).
 Below epsilon (h = lambda2 - epsilon < 0) the METHOD.md row asks lambda2 to rise at the rate -h,
 the class-K function alpha(h) = h, whatever the robot can do. With `alpha="saturated"` (default)
 a robot is asked at most what it can deliver: its connectivity bound is capped at the speed
-polygon's reach along the row, max over |u| in the polygon of grad . u / |grad|, i.e.
-alpha_i(h) = max(h, -reach_i / share) with reach_i that rate for robot i's own gradient. An
+polygon's reach along the row, max over u in the polygon of grad . u / |grad|, i.e.
+alpha_i(h) = max(h, -|grad_i| reach_i / share), reach_i that speed for robot i's own gradient. An
 extended class-K function saturated at the robot's own limit: where the METHOD.md row was
 feasible for the speed polygon it is unchanged (a bound is capped only where it exceeded what
 any command could give), and below epsilon lambda2 still rises as fast as the limits allow.
@@ -25,8 +25,9 @@ The QP always answers with the least-violating command, in this order of priorit
 
     EXACT      the exact CBF QP above is feasible: its optimum (`QPResult.saturated` says
                whether a connectivity bound was capped).
-    RELAXED    it is not (h < 0 and the speed box cannot make lambda2 rise fast enough, a robot
-               with a tiny gradient, lambda2 close to lambda3): among the commands that keep the
+    RELAXED    it is not (with alpha="identity": h < 0 and the speed box cannot make lambda2
+               rise fast enough, a robot with a tiny gradient; with either alpha: collision rows
+               that block every command meeting the connectivity row): among the commands that keep the
                collision and speed rows, those that miss the connectivity rows by the least
                (the largest violation over the rows is minimal: lambda2 climbs as fast as the
                limits allow), and of those the closest to u_des.
