@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 from typing import Any, Callable
@@ -50,6 +51,10 @@ def print_summary(summary: dict[str, Any]) -> None:
 
 def run_handler(handler: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:
     """Run a subcommand; a bad config or script is one line on stderr and exit status 2, Ctrl-C is 130."""
+    # A process started in the background by a shell without job control (`cmd &` in a script,
+    # nohup) inherits SIGINT ignored, and Python then never raises KeyboardInterrupt: a
+    # `kill -INT` would be lost and a launch would run on to its end. Ctrl-C means stop, always.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return handler(args)
     except (ConfigError, ScriptError) as error:

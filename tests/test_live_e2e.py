@@ -193,7 +193,10 @@ def test_a_stopped_launch_ends_every_process_and_still_writes_the_summary(tmp_pa
     out = tmp_path / "out"
     command = [sys.executable, "-m", "swarmrt.cli", "launch", str(GOSSIP), "--robots", "3", "--duration", "60",
                "--listen", _endpoint(), "--out", str(out)]
-    launcher = subprocess.Popen(command, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # Started as a shell starts a background job (`swarmrt launch ... &` in a script): SIGINT ignored,
+    # inherited; a Ctrl-C (kill -INT) must stop it all the same.
+    launcher = subprocess.Popen(command, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     status: list[str] = []
     reader = threading.Thread(target=lambda: status.extend(launcher.stderr), daemon=True)
     reader.start()
