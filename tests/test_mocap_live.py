@@ -49,6 +49,22 @@ def test_the_natnet_client_reads_the_emulator_poses_and_flags(  ):
     assert all(abs((x - 1.0) ** 2 + (y - 1.0) ** 2 - 0.25) < 1e-5 for x, y, _ in k01)  # on its circle
 
 
+def test_a_frame_before_the_servers_info_costs_one_connect_not_the_client():
+    observed: list[tuple[str, object, float]] = []
+    with FakeMotive({"K00": still(1.0, 0.5)}, frame_first=True) as motive:
+        source = validate_mocap({"source": {"kind": "natnet", "command_port": motive.address[1], "up_axis": "y"},
+                                 "bodies": {"K00": 0}}, "test").source
+        errors: list[str] = []
+        capture = NatNetCapture(source, ArenaFrame(), lambda *o: observed.append(o), errors.append)
+        capture.start()
+        try:
+            assert wait_for(lambda: any(name == "K00" and pose is not None for name, pose, _ in observed), timeout=30)
+        finally:
+            capture.close()
+    assert capture.counters()["connect_errors"] == 1 and capture.counters()["connects"] == 1
+    assert errors and errors[0].startswith("NatNet client: TypeError") and errors[0].endswith("connecting again")
+
+
 @contextmanager
 def mocap_process(config: dict, endpoint: str) -> Iterator[MocapProcess]:
     process = MocapProcess(validate_mocap(config, "test"), endpoint, KEYS, events_to=None)

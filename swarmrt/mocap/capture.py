@@ -86,7 +86,8 @@ class NatNetCapture:
         self._clock = CaptureClock()
         self._closed = threading.Event()
         self._thread = threading.Thread(target=self._run, name="natnet-client", daemon=True)
-        self._counters = {"frames": 0, "connects": 0, "connect_timeouts": 0, "unnamed_bodies": 0}
+        self._counters = {"frames": 0, "connects": 0, "connect_timeouts": 0, "connect_errors": 0, "receive_errors": 0,
+                          "unnamed_bodies": 0}
 
     def start(self) -> None:
         self._thread.start()
@@ -99,10 +100,10 @@ class NatNetCapture:
         self._thread.join(self.source.connect_timeout + 2)
 
     def _run(self) -> None:
-        client = _unicast_client(self.source)
-        client.on_data_description_received_event.handlers.append(self._on_descriptions)
-        client.on_data_frame_received_event.handlers.append(self._on_frame)
         while not self._closed.is_set():
+            client = _unicast_client(self.source)
+            client.on_data_description_received_event.handlers.append(self._on_descriptions)
+            client.on_data_frame_received_event.handlers.append(self._on_frame)
             try:
                 client.connect(timeout=self.source.connect_timeout)  # bounded: raises TimeoutError
             except TimeoutError:
@@ -110,17 +111,22 @@ class NatNetCapture:
                 self._on_error(f"no answer from NatNet server {self.source.server}:{self.source.command_port} "
                                f"within {self.source.connect_timeout:g} s")
                 continue
-            except OSError as error:
-                self._on_error(f"NatNet client: {error}")
-                self._closed.wait(self.source.connect_timeout)
+            except Exception as error:  # OSError, or natnet's own: 0.3 fails on a frame that comes before the server's info
+                client.shutdown()
+                self._counters["connect_errors"] += 1
+                self._on_error(f"NatNet client: {type(error).__name__}: {error}; connecting again")
+                self._closed.wait(MODELDEF_RETRY)
                 continue
             self._counters["connects"] += 1
             client.run_async()
             # Frames of bodies without a name are useless: ask for the rigid-body list until it comes.
             client.request_modeldef()
-            while not self._closed.wait(MODELDEF_RETRY):
+            while not self._closed.wait(MODELDEF_RETRY) and _receiving(client):
                 if not self._names:
                     client.request_modeldef()
+            if not self._closed.is_set():
+                self._counters["receive_errors"] += 1
+                self._on_error("NatNet client: its receiving thread failed on a packet; connecting again")
             client.shutdown()
 
     def _on_descriptions(self, descriptions) -> None:
@@ -141,6 +147,12 @@ class NatNetCapture:
                 except ValueError:
                     pose = None  # a zero quaternion: no orientation, treat as untracked
             self._observe(name, pose, captured)
+
+
+def _receiving(client) -> bool:
+    """Are both of natnet's receiving threads alive? An exception on a packet ends one silently."""
+    threads = (client._NatNetClient__command_thread, client._NatNetClient__data_thread)  # natnet 0.3's own
+    return all(thread is not None and thread.is_alive() for thread in threads)
 
 
 def _unicast_client(source: NatNetSource):

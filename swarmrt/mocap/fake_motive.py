@@ -101,7 +101,9 @@ class FakeMotive:
     """The emulator; `start()` opens 127.0.0.1:`port` (0: a free one) and streams until `close()`.
 
     `up_axis` is the capture frame it streams in ("y" as Motive's default); `omit_untracked`
-    leaves untracked bodies out of frames instead of flagging them.
+    leaves untracked bodies out of frames instead of flagging them; `frame_first` answers the
+    first connect request with a frame before the server's info (Motive streaming to an address
+    it already knows, faster than its reply).
     """
 
     bodies: dict[str, Motion]
@@ -109,6 +111,7 @@ class FakeMotive:
     up_axis: str = "y"
     rate: float = FRAME_RATE
     omit_untracked: bool = False
+    frame_first: bool = False
     counters: Counters = field(default_factory=Counters)
     on_frame: Callable[[int, float], None] | None = None  # (frame number, send time): for latency measurements
 
@@ -185,6 +188,9 @@ class FakeMotive:
             reply = None
             if message_id == wire.NAT_CONNECT:
                 reply = wire.server_info()
+                if self.frame_first:
+                    self.frame_first = False
+                    self._send(wire.frame_of_data(0, [], time.monotonic() - self._started, 0), client)
             elif message_id == wire.NAT_REQUEST_MODELDEF:
                 reply = wire.model_definitions({b.body_id: b.name for b in self._bodies})
             elif message_id == wire.NAT_REQUEST:
