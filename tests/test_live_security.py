@@ -15,11 +15,16 @@ KEYS = Keys("secure")
 USERS = {"robot0": "pw-zero", "robot1": "pw-one", "world": "pw-world"}
 
 
+def _hub_with(tmp_path, users: dict[str, str], robots: int):
+    """A hub with authentication and access control for `users` (name -> password)."""
+    dictionary = tmp_path / "users.txt"
+    dictionary.write_text("".join(f"{user}:{password}\n" for user, password in users.items()))
+    return running_hub(KEYS.swarm, robots=robots, security=hub_security(dictionary, KEYS.swarm, robots=robots))
+
+
 @pytest.fixture
 def secure_hub(tmp_path):
-    dictionary = tmp_path / "users.txt"
-    dictionary.write_text("".join(f"{user}:{password}\n" for user, password in USERS.items()))
-    with running_hub(KEYS.swarm, robots=2, security=hub_security(dictionary, KEYS.swarm, robots=2)) as running:
+    with _hub_with(tmp_path, USERS, robots=2) as running:
         yield running
 
 
@@ -70,9 +75,7 @@ ROLE_USERS = {"robot3": "pw-three", "robot4": "pw-four", "mocap": "pw-mocap", "o
 
 @pytest.fixture
 def roles_hub(tmp_path):
-    dictionary = tmp_path / "users.txt"
-    dictionary.write_text("".join(f"{user}:{password}\n" for user, password in ROLE_USERS.items()))
-    with running_hub(KEYS.swarm, robots=5, security=hub_security(dictionary, KEYS.swarm, robots=5)) as running:
+    with _hub_with(tmp_path, ROLE_USERS, robots=5) as running:
         yield running
 
 

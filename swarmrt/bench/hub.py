@@ -40,9 +40,15 @@ def _row(benchmark: str, n: int, metric: str, value: float, unit: str, target: s
     return {"benchmark": benchmark, "n": n, "metric": metric, "value": float(value), "unit": unit, "target": target}
 
 
+def _stat(path: Path) -> tuple[str, float]:
+    """(name, CPU seconds: user + sys) from a /proc stat file: a process's or one of its threads'."""
+    name, fields = path.read_text().rsplit(")", 1)
+    ticks = fields.split()
+    return name.split("(", 1)[1], (int(ticks[11]) + int(ticks[12])) / _CLOCK_TICKS
+
+
 def _cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / _CLOCK_TICKS  # utime + stime
+    return _stat(Path(f"/proc/{pid}/stat"))[1]
 
 
 @contextmanager

@@ -22,6 +22,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+from swarmrt.bench.hub import _stat
 from swarmrt.bundled import SCRIPTS
 from swarmrt.config import validate
 from swarmrt.drivers.live.launcher import Launch
@@ -46,18 +47,13 @@ def _pss_kib(pid: int) -> float | None:
     return None
 
 
-_CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
-
-
 def _thread_cpu(pid: int) -> dict[str, float]:
     """CPU seconds (user + sys) of one process's threads so far: Python's ("python") and Zenoh's ("zenoh")."""
     cpu: Counter[str] = Counter()
     try:
         for task in os.listdir(f"/proc/{pid}/task"):
-            comm, fields = Path(f"/proc/{pid}/task/{task}/stat").read_text().rsplit(")", 1)
-            name = comm.split("(", 1)[1]
-            ticks = int(fields.split()[11]) + int(fields.split()[12])  # utime + stime
-            cpu["python" if name.startswith("python") else "zenoh"] += ticks / _CLOCK_TICKS
+            name, seconds = _stat(Path(f"/proc/{pid}/task/{task}/stat"))
+            cpu["python" if name.startswith("python") else "zenoh"] += seconds
     except (OSError, IndexError, ValueError):
         pass  # a process or thread that ended meanwhile
     return dict(cpu)

@@ -228,18 +228,11 @@ def decode_packet(data: bytes) -> Packet:
     decoded = []
     append = decoded.append
     for raw_message in messages:
-        # Most messages are stigmergy PUTs: checked inline (the same rules as _entry_ok), the rest by kind.
+        # Most messages are stigmergy PUTs: taken on a short path, the rest by kind.
         if type(raw_message) is tuple and len(raw_message) == 7 and raw_message[0] == _STIG_PUT and type(raw_message[0]) is int:
-            _, vid, key, _value, timestamp, writer, origin_time = raw_message
-            if (
-                type(vid) is int
-                and (type(key) is int or type(key) is str)
-                and type(timestamp) is int
-                and 0 <= timestamp <= MAX_TIMESTAMP
-                and type(writer) is int
-                and (type(origin_time) is float or type(origin_time) is int)
-            ):
-                append(_new_tuple(StigPut, raw_message[1:]))
+            fields = raw_message[1:]
+            if _entry_ok(fields):
+                append(_new_tuple(StigPut, fields))
                 continue
         append(_decode_message(raw_message))
     return Packet(sender, seq, float(send_time), tuple(decoded))
