@@ -207,6 +207,11 @@ def test_bridge_drives_the_emulator_and_stops_it_at_close(key_file):
             bridge.command(Wheels(0.2, 0.2))
             time.sleep(0.05)
         assert wait_for(lambda: bridge.sensors()["odometry"][0] > 0.05)
+        # 5 % of datagrams each way are corrupted, which ones depends on how commands and telemetry
+        # interleave: keep the link up (the bridge sends at 50 Hz) until each side has seen one.
+        corrupted_both_ways = lambda: (bridge.counters()["link_rejected"] > 0
+                                       and fleet.session(0).counters().bad_mac + fleet.session(0).counters().malformed > 0)
+        assert wait_for(corrupted_both_ways, timeout=30)
         bridge.close()
         stopped = fleet.poses()[0, 0]
         time.sleep(0.2)
