@@ -93,11 +93,12 @@ def test_solutions_are_feasible_optimal_and_infeasibility_is_real(fallback):
 
 def test_saturated_alpha_changes_only_the_rows_no_command_could_meet():
     """Where METHOD.md's QP is feasible the saturated one gives the same command bit for bit; where
-    only the speed limit made it infeasible, the capped row is feasible and gives the relaxed command."""
+    the speed limit or the collision rows made it infeasible, the capped row is feasible and gives
+    the relaxed command."""
     rng = np.random.default_rng(3)
     options = dict(gamma=GAMMA, d_min=D_MIN, u_max=U_MAX)
     identity, saturated = ConnectivityQP(5, alpha="identity", **options), ConnectivityQP(5, **options)
-    rescued = 0
+    rescued = limited = 0
     for _ in range(300):
         instance = random_instance(rng)
         plain, capped = identity.solve(**instance), saturated.solve(**instance)
@@ -113,12 +114,17 @@ def test_saturated_alpha_changes_only_the_rows_no_command_could_meet():
                                    instance["rel_neighbors"], instance["share"])
             assert np.all(G[1:] @ capped.u >= h[1:] - TOLERANCE * np.linalg.norm(G[1:], axis=1))
             norm = np.linalg.norm(G[0])
-            if norm > 1e-12:
+            if capped.collision_limited:
+                # Capped further at the fastest rise the collision rows leave inside the polygon (an LP), or 0.
+                limited += 1
+                best = linprog(-G[0] / norm, A_ub=-G[1:], b_ub=-h[1:], bounds=[(None, None)] * 2)
+                assert G[0] / norm @ capped.u == pytest.approx(max(-best.fun, 0.0), abs=1e-6)
+            elif norm > 1e-12:
                 corners = U_MAX * np.column_stack([np.cos(np.pi * (2 * np.arange(8) + 1) / 8), np.sin(np.pi * (2 * np.arange(8) + 1) / 8)])
                 assert G[0] / norm @ capped.u == pytest.approx(np.max(corners @ (G[0] / norm)), abs=1e-6)
         else:
             assert capped.regime == plain.regime
-    assert rescued > 20
+    assert rescued > 20 and limited > 0
 
 
 def feasibility_margin(G, h):
@@ -215,7 +221,7 @@ def test_below_epsilon_out_of_reach_the_robot_climbs_lambda2_at_full_speed():
 def test_collision_rows_stay_hard_when_connectivity_is_relaxed():
     # lambda2 rises toward +x, but a neighbour sits 0.3 m ahead: the robot may close in only as the
     # collision barrier allows, 2 * 0.3 u_x <= GAMMA (0.3^2 - D_MIN^2) / 2.
-    result = ConnectivityQP(4).solve(np.zeros(2), 0.0, 0.5, np.array([0.01, 0.0]), np.array([[-0.3, 0.0]]), share=1.0)
+    result = ConnectivityQP(4, alpha="identity").solve(np.zeros(2), 0.0, 0.5, np.array([0.01, 0.0]), np.array([[-0.3, 0.0]]), share=1.0)
     assert result.regime == Regime.RELAXED
     assert result.u[0] == pytest.approx(GAMMA * (0.3**2 - D_MIN**2) / (4 * 0.3), abs=1e-6)
     # Within the polygon's reach but blocked by a neighbour 0.26 m ahead: found infeasible by
@@ -223,6 +229,39 @@ def test_collision_rows_stay_hard_when_connectivity_is_relaxed():
     blocked = ConnectivityQP(4, alpha="identity").solve(np.zeros(2), 0.25, 0.3, np.array([1.0, 0.0]), np.array([[-0.26, 0.0]]), share=1.0)
     assert blocked.regime == Regime.RELAXED and blocked.iterations == 0
     assert blocked.u[0] == pytest.approx(GAMMA * (0.26**2 - D_MIN**2) / (4 * 0.26), abs=1e-6)
+
+
+def test_a_neighbour_in_the_way_caps_the_climb_at_what_the_collision_rows_allow():
+    """Below epsilon, lambda2 rises toward +x, a neighbour 0.26 m ahead: the collision row lets the
+    robot close in at 0.0245 m/s at most. The saturated row asks exactly that (exact, collision
+    limited; the relaxed command of alpha identity); with the neighbour inside d_min it may not
+    close in at all and must back off, so lambda2 must fall: a real conflict, relaxed."""
+    ahead = GAMMA * (0.26**2 - D_MIN**2) / (4 * 0.26)
+    args = (np.zeros(2), 0.25, 0.3, np.array([0.05, 0.0]))
+    capped = ConnectivityQP(4).solve(*args, np.array([[-0.26, 0.0]]), share=1.0)
+    assert capped.regime == Regime.EXACT and capped.saturated and capped.collision_limited
+    assert capped.u[0] == pytest.approx(ahead, abs=1e-9) and capped.violation == 0.0
+    plain = ConnectivityQP(4, alpha="identity").solve(*args, np.array([[-0.26, 0.0]]), share=1.0)
+    np.testing.assert_allclose(capped.u, plain.u, atol=1e-9)
+    inside = ConnectivityQP(4).solve(*args, np.array([[-0.24, 0.0]]), share=1.0)
+    assert inside.regime == Regime.RELAXED and inside.u[0] < 0
+
+
+def test_a_collision_margin_holds_neighbours_apart_without_pushing_them_back():
+    """With margin 0.02 m the barrier is that of d_min + margin: a neighbour 0.26 m ahead may not be
+    approached, but the robot is not pushed back either (u = 0 is allowed), so below epsilon a robot
+    pressed against it is asked not to climb rather than to back off; inside d_min the row is METHOD.md's.
+    Every row is at least as strict as METHOD.md's wherever d >= d_min."""
+    args = (np.array([0.1, 0.0]), 0.25, 0.3, np.array([0.05, 0.0]))
+    held = ConnectivityQP(4, margin=0.02).solve(*args, np.array([[-0.26, 0.0]]), share=1.0)
+    assert held.regime == Regime.EXACT and held.collision_limited
+    assert held.u[0] == pytest.approx(0.0, abs=1e-9)
+    for distance in (0.24, 0.255, 0.27, 0.3, 0.5):
+        squared = np.array([distance**2])
+        plain, margin = ConnectivityQP(4)._collision_bounds(squared), ConnectivityQP(4, margin=0.02)._collision_bounds(squared)
+        assert margin[0] >= plain[0] if distance >= D_MIN else margin[0] == plain[0]
+    far = np.array([0.3**2])
+    assert ConnectivityQP(4, margin=0.02)._collision_bounds(far)[0] == pytest.approx(-GAMMA * (0.3**2 - 0.27**2) / 2)
 
 
 def test_squeezed_between_neighbours_the_robot_backs_out_of_the_worst_overlap():

@@ -6,6 +6,7 @@ data and OSQP's warm start. Variables: the robot's velocity u (2,). Rows of the 
     0              connectivity   grad . u >= -(lambda2 - epsilon) * share
     1 .. capacity  more connectivity rows (one per extra eigenvalue, if any), then
                    collision      2 (x_i - x_j) . u >= -gamma (d_ij^2 - d_min^2) / 2, one per neighbor
+                                  (with a margin: see `_collision_bounds`)
     then `sides`   speed polygon  n_k . u <= u_max cos(pi / sides), inscribed in |u| <= u_max
 
 Each connectivity and collision row is scaled to unit length before it reaches OSQP, so every
@@ -24,7 +25,11 @@ any command could give), and below epsilon lambda2 still rises as fast as the li
 The QP always answers with the least-violating command, in this order of priority (`Regime`):
 
     EXACT      the exact CBF QP above is feasible: its optimum (`QPResult.saturated` says
-               whether a connectivity bound was capped).
+               whether a connectivity bound was capped). Below epsilon the cap is the fastest
+               rise the speed polygon allows, and when the collision rows block that, the fastest
+               rise they leave, never below 0 (`collision_limited`; the command is then the
+               relaxed one, which is what the robot can do; a robot its collision rows force to
+               lower lambda2 is relaxed).
     RELAXED    it is not (with alpha="identity": h < 0 and the speed box cannot make lambda2
                rise fast enough, a robot with a tiny gradient; with either alpha: collision rows
                that block every command meeting the connectivity row): among the commands that keep the
@@ -96,6 +101,7 @@ class QPResult:
     speed rows for RELAXED; the speed rows for SQUEEZED; u is zero for STOPPED.
     violation: how far u misses the connectivity rows (m/s, 0 for EXACT).
     saturated: a connectivity bound was capped at what the speed polygon allows (alpha="saturated").
+    collision_limited: and capped further, at what the collision rows leave inside the polygon.
     """
 
     u: np.ndarray
@@ -104,6 +110,7 @@ class QPResult:
     iterations: int
     violation: float = 0.0
     saturated: bool = False
+    collision_limited: bool = False
 
 
 class ConnectivityQP:
@@ -124,7 +131,12 @@ class ConnectivityQP:
         an infeasible QP commands zero).
     alpha: "saturated" (a connectivity bound capped at what the robot can deliver, module
         docstring) or "identity" (METHOD.md's alpha(h) = h). The paper is alpha="identity",
-        fallback="stop".
+        fallback="stop", margin=0.
+    margin: collision margin (m). The collision rows are the barrier of d_min + margin, held at
+        zero (no approach, no push-out) between d_min and d_min + margin, METHOD.md's row inside
+        d_min: every row is at least as strict as METHOD.md's wherever d >= d_min. A robot held by
+        its neighbours then sits in the band, where measurement errors (range noise, stale
+        positions, tracking) no longer make its rows demand a push-out against the connectivity row.
     """
 
     def __init__(
@@ -140,6 +152,7 @@ class ConnectivityQP:
         tolerance: float = 1e-6,
         fallback: Literal["relax", "stop"] = "relax",
         alpha: Literal["saturated", "identity"] = "saturated",
+        margin: float = 0.0,
     ) -> None:
         if n_robots < 1:
             raise ValueError(f"n_robots must be >= 1, got {n_robots!r}")
@@ -159,6 +172,9 @@ class ConnectivityQP:
         self.n_robots = int(n_robots)
         self.gamma = float(gamma)
         self.d_min = float(d_min)
+        if not (np.isfinite(margin) and margin >= 0):
+            raise ValueError(f"margin must be non-negative and finite, got {margin!r}")
+        self.margin = float(margin)
         self.u_max = float(u_max)
         self.epsilon = float(epsilon)
         self.tolerance = float(tolerance)
@@ -231,7 +247,7 @@ class ConnectivityQP:
         active = slice(0, 1 + count)
         rows = np.vstack([gradients, 2.0 * rel_neighbors])
         squared = np.einsum("ij,ij->i", rel_neighbors, rel_neighbors)
-        bounds = np.concatenate([-(lambdas - epsilon) * share, -self.gamma * (squared - self.d_min**2) / 2.0])
+        bounds = np.concatenate([-(lambdas - epsilon) * share, self._collision_bounds(squared)])
         # Unit rows make every bound a signed distance in velocity space (m/s): a gradient of 1e-5
         # and a neighbor row of 1 are then equally well conditioned for OSQP, and one tolerance fits all.
         norms = np.linalg.norm(rows, axis=1)
@@ -264,6 +280,10 @@ class ConnectivityQP:
         if possible and self._satisfied(u_des):
             return QPResult(u_des.copy(), Regime.EXACT, self._connectivity_active(u_des), 0, saturated=capped)
         feasible = possible and self._feasible()
+        limited = False
+        if not feasible and self.alpha == "saturated" and not demanding.any():
+            feasible, limited = self._cap_at_hard_reach(rows, bounds)
+            capped = capped or limited
         if feasible and not capped:
             u, iterations = self._solve_exact(u_des)
             if u is not None:
@@ -282,11 +302,44 @@ class ConnectivityQP:
         )
         violation = self._connectivity_violation(u)
         if feasible and collision_violation <= self.tolerance and violation <= self.tolerance:
-            return QPResult(u, Regime.EXACT, self._connectivity_active(u), iterations, saturated=capped)
+            return QPResult(u, Regime.EXACT, self._connectivity_active(u), iterations, saturated=capped,
+                            collision_limited=limited)
         if self.fallback == "stop":
             return _stopped(iterations)
         regime = Regime.RELAXED if collision_violation <= self.tolerance else Regime.SQUEEZED
         return QPResult(u, regime, True, iterations, violation, saturated=capped)  # iterations: the exact attempt
+
+    def _collision_bounds(self, squared: np.ndarray) -> np.ndarray:
+        """Bounds of the collision rows 2 (x_i - x_j) . u >= bound for squared distances d^2:
+        -gamma (d^2 - d_min^2) / 2 (METHOD.md), or with a margin the barrier of d_min + margin,
+        held at 0 (no approach, no push-out) between d_min and d_min + margin."""
+        if self.margin == 0.0:
+            return -self.gamma * (squared - self.d_min**2) / 2.0
+        outer = np.maximum(squared - (self.d_min + self.margin) ** 2, 0.0)
+        inner = np.minimum(squared - self.d_min**2, 0.0)
+        return -self.gamma * (outer + inner) / 2.0
+
+    def _cap_at_hard_reach(self, rows: np.ndarray, bounds: np.ndarray) -> tuple[bool, bool]:
+        """Cap each connectivity bound at the fastest rise the robot's hard rows allow: the best
+        row . u over the speed polygon cut by the collision rows, never below 0 (below epsilon a
+        robot may be asked not to climb, never to descend). Called only on an infeasible exact
+        problem, so a feasible one is never touched. Updates `bounds` and the OSQP bounds in
+        place; returns (feasible now, some bound was capped). No common point of the collision
+        rows and the polygon (squeezed), or a row still unmet, is left to the fallback."""
+        m = self._connectivity_rows
+        collision = np.isfinite(bounds[m:])
+        hard = np.vstack([-self._polygon_normals, rows[m:][collision]])
+        offsets = np.concatenate([np.full(len(self._polygon_normals), -self._polygon_offset), bounds[m:][collision]])
+        corners = _vertices(hard, offsets, hard, offsets)
+        if len(corners) == 0:
+            return False, False
+        reach = np.maximum(np.max(rows[:m] @ corners.T, axis=1), 0.0)
+        limited = bounds[:m] > reach
+        if not limited.any():
+            return False, False
+        bounds[:m] = np.minimum(bounds[:m], reach)
+        self._lower[:m] = bounds[:m]
+        return self._feasible(), True
 
     def _feasible(self) -> bool:
         """Whether the exact rows and the speed polygon have a common point, within the tolerance

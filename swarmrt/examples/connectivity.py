@@ -33,12 +33,16 @@ rise only as fast as this robot's speed limit lets it (the connectivity bound ca
 speed polygon can give along the gradient), or at the rate epsilon - lambda2 whatever it can do
 (the paper; swarmrt.control.cbf). neighbor_hold [0.25] (s): a neighbour not heard in this step
 still counts if heard that recently (measure_neighbors); 0 uses only this step's packets.
+collision_margin [0.02] (m): the collision rows hold neighbours d_min + margin apart without pushing
+them back, and push out only from inside d_min (swarmrt.control.cbf); 0 is METHOD.md's row. The
+default is one step of a neighbour's motion at u_max and 10 Hz; add about 2 sigma of range noise.
 Heuristic "constant" inflates every distance with the same tau, as in the paper;
 "age" uses each pair's own age (0 for this robot's own measurements) instead.
 Needs positioning (robot.pose): the QP works in the world frame.
 
 Logged every step (numbers): lambda2_estimate, qp_regime (swarmrt.control.cbf.Regime: 0 exact,
-1 relaxed, 2 squeezed, 3 stopped), qp_saturated (1 when the connectivity bound was capped), qp_violation (m/s the command misses the connectivity rows
+1 relaxed, 2 squeezed, 3 stopped), qp_saturated (1 when the connectivity bound was capped), qp_collision_limited (1 when it
+was capped further, at what the collision rows allow), qp_violation (m/s the command misses the connectivity rows
 by), connectivity_active, and the distance rows it holds: known_keys, mean_age (s).
 """
 
@@ -83,6 +87,7 @@ def init(robot):
         fallback=p.get("fallback", "relax"),
         alpha=p.get("alpha", "saturated"),
         neighbor_hold=p.get("neighbor_hold", 0.25),
+        collision_margin=p.get("collision_margin", 0.02),
     )
     if settings["heuristic"] not in HEURISTICS:
         raise ValueError(f"params.heuristic must be one of {HEURISTICS}, got {settings['heuristic']!r}")
@@ -106,6 +111,7 @@ def init(robot):
         epsilon=settings["epsilon"],
         fallback=settings["fallback"],
         alpha=settings["alpha"],
+        margin=settings["collision_margin"],
     )
 
 
@@ -198,6 +204,7 @@ def step(robot):
     robot.log("lambda2_estimate", float(lambdas[0]))
     robot.log("qp_regime", int(result.regime))
     robot.log("qp_saturated", int(result.saturated))
+    robot.log("qp_collision_limited", int(result.collision_limited))
     robot.log("qp_violation", result.violation)
     robot.log("connectivity_active", result.connectivity_active)
     robot.log("known_keys", len(shared))
