@@ -31,3 +31,13 @@ def test_unknown_section_is_refused() -> None:
     else:
         raise AssertionError("an unknown section must stop the bench")
     assert "runtime" in SECTIONS
+
+
+def test_live_scale_counts_each_threads_growth_between_two_readings() -> None:
+    # A thread that started between the readings counts from 0; one that ended is left out; a
+    # process whose threads could not all be read no longer takes the rest of its role with it.
+    from swarmrt.bench.live_scale import _cpu_between
+
+    before = {("robot python", 10): 2.0, ("robot zenoh", 11): 1.0, ("hub", 20): 5.0, ("robot python", 12): 3.0}
+    after = {("robot python", 10): 2.5, ("robot zenoh", 11): 1.25, ("hub", 20): 5.5, ("robot zenoh", 13): 0.25}
+    assert _cpu_between(before, after) == {"robot python": 0.5, "robot zenoh": 0.5, "hub": 0.5}

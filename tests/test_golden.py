@@ -77,12 +77,12 @@ GOLDEN = {
 }
 
 
-def run_digest(tmp_path: Path, case: str) -> str:
+def run_digest(tmp_path: Path, case: str, decode: bool = False) -> str:
     """sha256 of every packet emitted (in order), metrics.csv, and the summary without its wall-clock figures."""
     path = tmp_path / "everything.py"
     path.write_text(textwrap.dedent(EVERYTHING))
     script = Script.load(SCRIPTS.path("gossip") if case == "gossip" else path)
-    sim = LockstepSim(script, validate(CASES[case]), Recorder(events_to=None))
+    sim = LockstepSim(script, validate(CASES[case]), Recorder(events_to=None), decode=decode)
     digest = hashlib.sha256()
     schedule = sim._schedule
 
@@ -114,6 +114,12 @@ def test_indexed_runs_of_puts_give_the_same_run(tmp_path: Path, case: str, monke
     # custom rules, removals and queries, and must give the same run bit for bit.
     monkeypatch.setattr("swarmrt.runtime.outbox.RUN_MIN", 1)
     assert run_digest(tmp_path, case) == GOLDEN[case]
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_receivers_that_decode_what_they_hear_give_the_same_run(tmp_path: Path, case: str) -> None:
+    # As a live robot receives: every packet decoded from its bytes, relays encoded again.
+    assert run_digest(tmp_path, case, decode=True) == GOLDEN[case]
 
 
 def _typed(value):

@@ -47,25 +47,41 @@ def _pss_kib(pid: int) -> float | None:
     return None
 
 
-def _thread_cpu(pid: int) -> dict[str, float]:
-    """CPU seconds (user + sys) of one process's threads so far: Python's ("python") and Zenoh's ("zenoh")."""
-    cpu: Counter[str] = Counter()
+def _thread_cpu(pid: int) -> dict[tuple[int, str], float]:
+    """CPU seconds (user + sys) so far of each of one process's threads, by (thread id, group):
+    group "python" for Python's threads, "zenoh" for Zenoh's. A thread that ends while it is read is
+    left out, not the rest of the process."""
+    cpu: dict[tuple[int, str], float] = {}
     try:
-        for task in os.listdir(f"/proc/{pid}/task"):
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return cpu  # the process ended
+    for task in tasks:
+        try:
             name, seconds = _stat(Path(f"/proc/{pid}/task/{task}/stat"))
-            cpu["python" if name.startswith("python") else "zenoh"] += seconds
-    except (OSError, IndexError, ValueError):
-        pass  # a process or thread that ended meanwhile
-    return dict(cpu)
+        except (OSError, IndexError, ValueError):
+            continue
+        cpu[(int(task), "python" if name.startswith("python") else "zenoh")] = seconds
+    return cpu
 
 
-def _cpu_by_role(launch: Launch) -> Counter[str]:
-    """CPU seconds so far per role ("robot python", "robot zenoh", "hub", "world", "launcher")."""
-    by_role: Counter[str] = Counter()
+def _cpu_by_thread(launch: Launch) -> dict[tuple[str, int], float]:
+    """CPU seconds so far of every thread of the run, by (role, thread id); roles "robot python",
+    "robot zenoh", "hub", "world", "launcher"."""
+    threads: dict[tuple[str, int], float] = {}
     for child in list(launch.children):
-        for group, seconds in _thread_cpu(child.process.pid).items():
-            by_role[f"robot {group}" if child.role == "robot" else child.role] += seconds
-    by_role["launcher"] += sum(_thread_cpu(os.getpid()).values())
+        for (tid, group), seconds in _thread_cpu(child.process.pid).items():
+            threads[(f"robot {group}" if child.role == "robot" else child.role, tid)] = seconds
+    threads.update({("launcher", tid): seconds for (tid, _), seconds in _thread_cpu(os.getpid()).items()})
+    return threads
+
+
+def _cpu_between(before: dict[tuple[str, int], float], after: dict[tuple[str, int], float]) -> Counter[str]:
+    """CPU seconds per role between two readings: each thread's growth (from 0 for one started
+    between them; one that ended between them is missing, a small underestimate)."""
+    by_role: Counter[str] = Counter()
+    for (role, tid), seconds in after.items():
+        by_role[role] += seconds - before.get((role, tid), 0.0)
     return by_role
 
 
@@ -77,11 +93,10 @@ def _sample(launch: Launch, pss: list[float], cpu: dict[str, float], duration: f
         return
     robots = [child.process.pid for child in launch.children if child.role == "robot"]
     pss.extend(value for value in map(_pss_kib, robots) if value is not None)
-    before, started = _cpu_by_role(launch), time.time()
+    before, started = _cpu_by_thread(launch), time.time()
     if done.wait(max(0.0, launch.epoch + duration - 1.0 - time.time())):
         return
-    after = _cpu_by_role(launch)
-    cpu.update({role: after[role] - before.get(role, 0.0) for role in after})
+    cpu.update(_cpu_between(before, _cpu_by_thread(launch)))
     cpu["window"] = time.time() - started
 
 

@@ -17,11 +17,13 @@ RATE = 10.0  # Hz; real time means RATE steps of every robot per second
 BUSY = Path(__file__).with_name("busy_script.py")
 
 
-def robot_steps_per_second(script: Path, robots: int, steps: int, repeats: int, recorded: bool = False, tree: dict | None = None) -> float:
+def robot_steps_per_second(script: Path, robots: int, steps: int, repeats: int, recorded: bool = False, tree: dict | None = None,
+                           decode: bool = False) -> float:
     """Median over `repeats` runs of robots * steps / wall time.
 
     `recorded`: as `swarmrt sim --out` without the figures: a Rerun .rrd, then metrics.csv and
-    summary.json, all inside the timed span.
+    summary.json, all inside the timed span. `decode`: receivers decode every packet from its
+    bytes, as live robots do (`LockstepSim(decode=True)`).
     """
     config = validate({"run": {"robots": robots, "duration": steps / RATE, "rate": RATE}} | (tree or {}))
     loaded = Script.load(script)
@@ -33,7 +35,7 @@ def robot_steps_per_second(script: Path, robots: int, steps: int, repeats: int, 
                 from swarmrt.viz.rerun_sink import RerunSink, open_recording
 
                 sinks = [RerunSink(open_recording("bench", rrd=Path(scratch) / "recording.rrd"), config)]
-            sim = LockstepSim(loaded, config, Recorder(events_to=None, sinks=sinks))
+            sim = LockstepSim(loaded, config, Recorder(events_to=None, sinks=sinks), decode=decode)
             started = time.perf_counter()
             summary = sim.run(progress=False)
             if recorded:
@@ -49,6 +51,8 @@ def run(quick: bool = False) -> list[dict]:
         ("lockstep.gossip", SCRIPTS.path("gossip"), 50, None, False, ""),
         # The default layout (side 0.6 sqrt(N), range 1 m) is a random graph of mean degree ~8.
         ("lockstep.gossip", SCRIPTS.path("gossip"), 200, None, False, ">= 5000 robot-steps/s"),
+        # What a live robot's runtime does at N = 100 (issue 13's live target): decode what it hears.
+        ("lockstep.gossip_decoded", SCRIPTS.path("gossip"), 100, None, False, ""),
         ("lockstep.random_walk", SCRIPTS.path("random_walk"), 1000, None, False, ""),
         # Ten robots that stay in range (1 m arena) and record: rrd + metrics.csv + summary.json.
         ("lockstep.busy_recorded", BUSY, 10, {"world": {"arena": [1.0, 1.0]}}, True, ">= 10000 robot-steps/s"),
@@ -57,7 +61,8 @@ def run(quick: bool = False) -> list[dict]:
     for name, script, robots, tree, recorded, target in cases:
         n = min(robots, 20) if quick else robots
         steps = 10 if quick else max(30, (10000 if recorded else 3000) // robots)
-        rate = robot_steps_per_second(script, n, steps, repeats=1 if quick else 3, recorded=recorded, tree=tree)
+        rate = robot_steps_per_second(script, n, steps, repeats=1 if quick else 3, recorded=recorded, tree=tree,
+                                      decode=name.endswith("_decoded"))
         rate_target = target if "robot-steps" in target else ""
         rows.append(dict(benchmark=name, n=n, metric="robot-steps/s", value=rate, unit="1/s", target=rate_target))
         rows.append(dict(benchmark=name, n=n, metric="real-time factor", value=rate / (n * RATE), unit="x",

@@ -54,14 +54,17 @@ class _Pending:
     receivers: list[np.ndarray] = field(default_factory=list)
     sent: list[float] = field(default_factory=list)
     arrivals: list[np.ndarray] = field(default_factory=list)
-    packets: list[list[Packet]] = field(default_factory=list)
+    packets: list[list[Packet | bytes]] = field(default_factory=list)
 
 
 class LockstepSim:
     """One run of a script on a swarm. `reset()` then `step()` until `done`, or just `run()`."""
 
-    def __init__(self, script: Script, config: Config, recorder: Recorder | None = None) -> None:
+    def __init__(self, script: Script, config: Config, recorder: Recorder | None = None, decode: bool = False) -> None:
+        """`decode`: every receiver decodes the bytes it hears, as a live robot does, instead of
+        taking the packet its sender's out-queue built (slower; the same run bit for bit)."""
         self.script = script
+        self.decode = decode
         self.config = config
         self.recorder = recorder if recorder is not None else Recorder()
         self.dt = 1.0 / config.run.rate  # one control period (s)
@@ -214,7 +217,7 @@ class LockstepSim:
             return
         self.counters["sent"] += senders.size
         # Each sender's packet as its receivers decode it, built by its out-queue (no decoding needed).
-        decoded = [self.runtimes[i].sent for i in senders.tolist()]
+        decoded = [packets[i] if self.decode else self.runtimes[i].sent for i in senders.tolist()]
         out = self.link.transmissions(senders, poses[:, :2], now)
         self.counters["lost"] += out.lost
         self.counters["out_of_range"] += out.out_of_range
