@@ -143,7 +143,8 @@ def test_robots_reconnect_and_go_on_after_the_hub_restarts(tmp_path, processes):
 
 
     endpoint, swarm, robots = _endpoint(), "restart", 3
-    config = validate({"run": {"robots": robots, "duration": 7.0}, "world": {"layout": "explicit", "positions": [[0.3 * i, 0.0] for i in range(robots)]}})
+    # A run long enough for any machine: it is stopped as soon as deliveries have resumed.
+    config = validate({"run": {"robots": robots, "duration": 120.0}, "world": {"layout": "explicit", "positions": [[0.3 * i, 0.0] for i in range(robots)]}})
     run_file = write_toml(tmp_path / "run.toml", config.model_dump(mode="json"))
     hub_command = LIVE_CLI + ["hub", "--listen", endpoint, "--swarm", swarm, "--robots", str(robots)]
     processes.append(subprocess.Popen(hub_command))
@@ -168,20 +169,25 @@ def test_robots_reconnect_and_go_on_after_the_hub_restarts(tmp_path, processes):
         assert wait_for(lambda: all(status.get(str(r), {}).get("packets_received", 0) > 0 for r in range(robots)), timeout=30)
         processes[0].kill()
         processes[0].wait()
-        before = {who: s["packets_received"] for who, s in status.items() if who != "world"}
+        before = {str(r): dict(status[str(r)]) for r in range(robots)}
         time.sleep(0.5)  # the hub stays away for a while (what is measured is what happens after)
-        clients = processes[1:]
         processes.append(subprocess.Popen(hub_command))
+        # Their reports travel through the new hub, which this session reconnects to.
+        resumed = lambda: all(status[str(r)]["packets_received"] >= before[str(r)]["packets_received"] + 20 for r in range(robots))
+        assert wait_for(resumed, timeout=60), f"before the restart: {before}, now: {status}"
+        after = {str(r): dict(status[str(r)]) for r in range(robots)}
+        clients = processes[1:-1]
+        for process in clients:
+            process.terminate()
         for process in clients:
             process.wait(timeout=30)
-        # Their last reports travel through the new hub, which this session reconnects to.
-        wait_for(lambda: all(status[str(r)]["steps"] >= 0.9 * config.run.duration * config.run.rate for r in range(robots)), timeout=15)
     assert all(process.returncode == 0 for process in clients)
-    assert len(before) == robots and all(count > 0 for count in before.values())
-    for robot in range(robots):
-        final = status[str(robot)]
-        assert final["steps"] >= 0.9 * config.run.duration * config.run.rate  # stepping went on without the hub
-        assert final["packets_received"] >= before[str(robot)] + 20  # and deliveries resumed with the new hub
+    for robot in map(str, range(robots)):
+        # Stepping went on without the hub: every slot from the start to its last reported step was
+        # run (or counted as a miss), and the steps taken while the hub was away count among them.
+        slots = after[robot]["time"] * config.run.rate + 1
+        assert after[robot]["steps"] + after[robot]["slots_skipped"] >= 0.99 * slots
+        assert after[robot]["steps"] >= 0.9 * slots
 
 
 @pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])

@@ -44,10 +44,13 @@ class Observer:
         self._links: set[tuple[int, int]] = set()  # deliveries the hub reported since the last slot
 
     def listen(self, session: zenoh.Session) -> None:
-        """Subscribe to every pose and command (for as long as the session lives)."""
+        """Subscribe to every pose, and with a sink to every command and the hub's links (for as long
+        as the session lives): only a recording's frames show those, and a hundred robots send a
+        thousand commands a second."""
         session.declare_subscriber(self.keys.of("pose"), self._on_pose)
-        session.declare_subscriber(self.keys.of("cmd"), self._on_command)
-        session.declare_subscriber(self.keys.links, self._on_links)
+        if self.sink is not None:
+            session.declare_subscriber(self.keys.of("cmd"), self._on_command)
+            session.declare_subscriber(self.keys.links, self._on_links)
 
     def poses(self) -> dict[int, tuple[float, float, float]]:
         """The latest known pose of each robot (withdrawn ones left out)."""
