@@ -12,6 +12,7 @@ import pytest
 
 from swarmrt.bundled import SCRIPTS
 from swarmrt.cli import main
+from swarmrt.config import validate
 
 GOSSIP = str(SCRIPTS.path("gossip"))
 
@@ -132,3 +133,17 @@ def test_init_copies_an_editable_start_and_never_overwrites(tmp_path: Path, caps
     assert main(["init", str(target)]) == 2
     assert "demo.toml: already there" in capsys.readouterr().err
     assert (target / "demo.toml").read_text() == "# edited\n"
+
+
+def test_a_launch_that_missed_many_deadlines_says_why_and_what_helps() -> None:
+    from swarmrt.drivers.live.cli import overload_note
+
+    config = validate({"run": {"robots": 100, "rate": 10.0}})
+    summary = {"live_robot_steps": 20000, "live_deadline_misses": 2940}
+    note = overload_note(summary, config)
+    assert note is not None and note.startswith("14.7 % of robot steps missed their deadline") and "100 robots at 10 Hz" in note
+    assert 'run.clock_phase = "random"' in note
+    phased = validate({"run": {"robots": 100, "rate": 10.0, "clock_phase": "random"}})
+    assert "clock_phase" not in overload_note(summary, phased)
+    assert overload_note({"live_robot_steps": 20000, "live_deadline_misses": 200}, config) is None  # 1 %: quiet
+    assert overload_note({"live_robot_steps": 0, "live_deadline_misses": 0}, config) is None

@@ -309,7 +309,28 @@ def cmd_launch(args: argparse.Namespace) -> int:
         print(f"  wrote {args.out / 'summary.json'} and {args.out / 'metrics.csv'}")
     if rrd is not None:
         print(f"  wrote {rrd}  (open it with `swarmrt view {rrd}`)")
+    note = overload_note(summary, config)
+    if note is not None:
+        print(f"swarmrt launch: note: {note}", file=sys.stderr)
     return 130 if summary["live_interrupted"] else 0
+
+
+# Deadline misses above this share of the steps are worth a note at the end of a launch.
+MISSES_NOTED = 0.01
+
+
+def overload_note(summary: dict[str, Any], config: Config) -> str | None:
+    """What to say when many robot steps missed their deadline (the machine ran short of CPU), or None."""
+    steps = summary.get("live_robot_steps", 0)
+    if not steps or summary["live_deadline_misses"] / steps <= MISSES_NOTED:
+        return None
+    share = 100.0 * summary["live_deadline_misses"] / steps
+    text = (f"{share:.1f} % of robot steps missed their deadline: this machine ran short of CPU for "
+            f"{config.run.robots} robots at {config.run.rate:g} Hz, and their timing was not the configured one. "
+            "Fewer robots or a lower run.rate help")
+    if config.run.clock_phase == "aligned":
+        text += '; so does run.clock_phase = "random" (robots that do not all wake at once, as real ones)'
+    return text + " (docs/scale.md)."
 
 
 def add_commands(commands: argparse._SubParsersAction) -> None:
