@@ -162,8 +162,8 @@ def _is_number(value: Any) -> bool:
     return type(value) is float or type(value) is int
 
 
-def _entry_ok(fields: tuple) -> bool:
-    vid, key, _value, timestamp, writer, origin_time = fields[:6]
+def _entry_ok(_kind: Any, vid: Any, key: Any, _value: Any, timestamp: Any, writer: Any, origin_time: Any, *_rest: Any) -> bool:
+    """Are the stigmergy fields of a raw PUT or QUERY (`_entry_ok(*raw_message)`) of the types and range the radio allows?"""
     return (
         type(vid) is int
         and (type(key) is int or type(key) is str)
@@ -178,9 +178,9 @@ def _decode_message(raw: Any) -> Message:
     if not isinstance(raw, tuple) or not raw or not _is_int(raw[0]):
         raise MalformedPacket("a message is not an array starting with its kind")
     kind, fields = raw[0], raw[1:]
-    if kind == Kind.STIG_PUT and len(fields) == 6 and _entry_ok(fields):
+    if kind == Kind.STIG_PUT and len(fields) == 6 and _entry_ok(*raw):
         return StigPut(*fields)
-    if kind == Kind.STIG_QUERY and len(fields) == 8 and _entry_ok(fields) and _is_int(fields[6]) and _is_int(fields[7]):
+    if kind == Kind.STIG_QUERY and len(fields) == 8 and _entry_ok(*raw) and _is_int(fields[6]) and _is_int(fields[7]):
         return StigQuery(*fields)
     if kind == Kind.BROADCAST and len(fields) == 2 and isinstance(fields[0], str):
         return Broadcast(*fields)
@@ -230,9 +230,8 @@ def decode_packet(data: bytes) -> Packet:
     for raw_message in messages:
         # Most messages are stigmergy PUTs: taken on a short path, the rest by kind.
         if type(raw_message) is tuple and len(raw_message) == 7 and raw_message[0] == _STIG_PUT and type(raw_message[0]) is int:
-            fields = raw_message[1:]
-            if _entry_ok(fields):
-                append(_new_tuple(StigPut, fields))
+            if _entry_ok(*raw_message):
+                append(_new_tuple(StigPut, raw_message[1:]))
                 continue
         append(_decode_message(raw_message))
     return Packet(sender, seq, float(send_time), tuple(decoded))
