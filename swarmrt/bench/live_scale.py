@@ -1,7 +1,8 @@
 """Benchmark section `live-scale`: many live robot processes on this machine (`swarmrt bench --only live-scale`).
 
 Gossip at 10 Hz, N = 50, 100, 200 robot processes (forked from the preloaded
-template), the hub and a kinematic world, all on loopback. Rows: start-up time
+template), the hub and a kinematic world, all on loopback; N = 100 once more with
+per-robot clock phases (`live.scale.phased`). Rows: start-up time
 (launch until every process is up), deadline misses, CPU per robot-step (user +
 sys of every process of the run, start-up included, over the robot-steps run),
 and memory per robot process as PSS (its share of pages it shares with the
@@ -29,12 +30,13 @@ from swarmrt.drivers.live.launcher import Launch
 from swarmrt.drivers.live.session import free_loopback_port
 
 SIZES = (50, 100, 200)
+PHASED = 100  # robots of the run with random clock phases
 DURATION = 20.0  # s of each live run
 STARTUP_TARGET = {100: "<= 10", 200: "<= 20"}
 
 
-def _row(n: int, metric: str, value: float, unit: str, target: str = "") -> dict:
-    return {"benchmark": "live.scale", "n": n, "metric": metric, "value": float(value), "unit": unit, "target": target}
+def _row(n: int, metric: str, value: float, unit: str, target: str = "", benchmark: str = "live.scale") -> dict:
+    return {"benchmark": benchmark, "n": n, "metric": metric, "value": float(value), "unit": unit, "target": target}
 
 
 def _pss_kib(pid: int) -> float | None:
@@ -105,8 +107,10 @@ def _cpu_seconds() -> float:
     return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
-def _rows(n: int, duration: float) -> list[dict]:
-    config = validate({"run": {"robots": n, "duration": duration, "rate": 10.0}})
+def _rows(n: int, duration: float, clock_phase: str = "aligned") -> list[dict]:
+    """The rows of one live run; with `clock_phase` "random" (robots that do not all wake at once)
+    they are the benchmark `live.scale.phased`, beside the aligned ones."""
+    config = validate({"run": {"robots": n, "duration": duration, "rate": 10.0, "clock_phase": clock_phase}})
     launch = Launch(SCRIPTS.path("gossip"), config, endpoint=f"tcp/127.0.0.1:{free_loopback_port()}", status_to=None)
     pss: list[float] = []
     cpu_by_role: dict[str, float] = {}
@@ -121,23 +125,29 @@ def _rows(n: int, duration: float) -> list[dict]:
         sampler.join()
     cpu = _cpu_seconds() - cpu_before
     steps = max(summary["live_robot_steps"], 1)
+    aligned = clock_phase == "aligned"
+
+    def row(metric: str, value: float, unit: str, target: str = "") -> dict:
+        return _row(n, metric, value, unit, target if aligned else "", "live.scale" if aligned else "live.scale.phased")
+
     rows = [
-        _row(n, "start-up", summary["live_startup_s"], "s", STARTUP_TARGET.get(n, "")),
-        _row(n, "deadline misses", 100.0 * summary["live_deadline_misses"] / steps, "% of steps", "< 1" if n <= 100 else ""),
-        _row(n, "robot steps run", 100.0 * steps / (n * duration * 10.0), "% of slots"),
-        _row(n, "CPU per robot-step (all processes)", 1e3 * cpu / steps, "ms"),
+        row("start-up", summary["live_startup_s"], "s", STARTUP_TARGET.get(n, "")),
+        row("deadline misses", 100.0 * summary["live_deadline_misses"] / steps, "% of steps", "< 1" if n <= 100 else ""),
+        row("robot steps run", 100.0 * steps / (n * duration * 10.0), "% of slots"),
+        row("CPU per robot-step (all processes)", 1e3 * cpu / steps, "ms"),
     ]
     if pss:
-        rows.append(_row(n, "PSS per robot process (median)", statistics.median(pss) / 1024, "MiB"))
+        rows.append(row("PSS per robot process (median)", statistics.median(pss) / 1024, "MiB"))
     window = cpu_by_role.pop("window", 0.0)
     window_steps = window * config.run.rate * n * steps / (n * duration * config.run.rate)  # at the run's step rate
     for role in ("robot python", "robot zenoh", "hub", "world", "launcher"):
         if window_steps > 0 and role in cpu_by_role:
-            rows.append(_row(n, f"CPU per robot-step: {role}", 1e3 * cpu_by_role[role] / window_steps, "ms"))
+            rows.append(row(f"CPU per robot-step: {role}", 1e3 * cpu_by_role[role] / window_steps, "ms"))
     return rows
 
 
 def run(quick: bool = False) -> list[dict]:
     if quick:
         return _rows(5, duration=4.0)  # long enough for a CPU window between its first and last second
-    return [row for n in SIZES for row in _rows(n, DURATION)]
+    # N = 100 once more with per-robot clock phases: what aligned wake-ups cost the deadlines.
+    return [row for n in SIZES for row in _rows(n, DURATION)] + _rows(PHASED, DURATION, "random")
