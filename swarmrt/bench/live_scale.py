@@ -1,7 +1,8 @@
 """Benchmark section `live-scale`: many live robot processes on this machine (`swarmrt bench --only live-scale`).
 
 Gossip at 10 Hz, N = 50, 100, 200 robot processes (forked from the preloaded
-template), the hub and a kinematic world, all on loopback. Rows: start-up time
+template), the hub and a kinematic world, all on loopback; N = 100 once more with
+per-robot clock phases (`live.scale.phased`). Rows: start-up time
 (launch until every process is up), deadline misses, CPU per robot-step (user +
 sys of every process of the run, start-up included, over the robot-steps run),
 and memory per robot process as PSS (its share of pages it shares with the
@@ -29,12 +30,13 @@ from swarmrt.drivers.live.launcher import Launch
 from swarmrt.drivers.live.session import free_loopback_port
 
 SIZES = (50, 100, 200)
+PHASED = 100  # robots of the run with random clock phases
 DURATION = 20.0  # s of each live run
 STARTUP_TARGET = {100: "<= 10", 200: "<= 20"}
 
 
-def _row(n: int, metric: str, value: float, unit: str, target: str = "") -> dict:
-    return {"benchmark": "live.scale", "n": n, "metric": metric, "value": float(value), "unit": unit, "target": target}
+def _row(n: int, metric: str, value: float, unit: str, target: str = "", benchmark: str = "live.scale") -> dict:
+    return {"benchmark": benchmark, "n": n, "metric": metric, "value": float(value), "unit": unit, "target": target}
 
 
 def _pss_kib(pid: int) -> float | None:
@@ -47,25 +49,41 @@ def _pss_kib(pid: int) -> float | None:
     return None
 
 
-def _thread_cpu(pid: int) -> dict[str, float]:
-    """CPU seconds (user + sys) of one process's threads so far: Python's ("python") and Zenoh's ("zenoh")."""
-    cpu: Counter[str] = Counter()
+def _thread_cpu(pid: int) -> dict[tuple[int, str], float]:
+    """CPU seconds (user + sys) so far of each of one process's threads, by (thread id, group):
+    group "python" for Python's threads, "zenoh" for Zenoh's. A thread that ends while it is read is
+    left out, not the rest of the process."""
+    cpu: dict[tuple[int, str], float] = {}
     try:
-        for task in os.listdir(f"/proc/{pid}/task"):
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return cpu  # the process ended
+    for task in tasks:
+        try:
             name, seconds = _stat(Path(f"/proc/{pid}/task/{task}/stat"))
-            cpu["python" if name.startswith("python") else "zenoh"] += seconds
-    except (OSError, IndexError, ValueError):
-        pass  # a process or thread that ended meanwhile
-    return dict(cpu)
+        except (OSError, IndexError, ValueError):
+            continue
+        cpu[(int(task), "python" if name.startswith("python") else "zenoh")] = seconds
+    return cpu
 
 
-def _cpu_by_role(launch: Launch) -> Counter[str]:
-    """CPU seconds so far per role ("robot python", "robot zenoh", "hub", "world", "launcher")."""
-    by_role: Counter[str] = Counter()
+def _cpu_by_thread(launch: Launch) -> dict[tuple[str, int], float]:
+    """CPU seconds so far of every thread of the run, by (role, thread id); roles "robot python",
+    "robot zenoh", "hub", "world", "launcher"."""
+    threads: dict[tuple[str, int], float] = {}
     for child in list(launch.children):
-        for group, seconds in _thread_cpu(child.process.pid).items():
-            by_role[f"robot {group}" if child.role == "robot" else child.role] += seconds
-    by_role["launcher"] += sum(_thread_cpu(os.getpid()).values())
+        for (tid, group), seconds in _thread_cpu(child.process.pid).items():
+            threads[(f"robot {group}" if child.role == "robot" else child.role, tid)] = seconds
+    threads.update({("launcher", tid): seconds for (tid, _), seconds in _thread_cpu(os.getpid()).items()})
+    return threads
+
+
+def _cpu_between(before: dict[tuple[str, int], float], after: dict[tuple[str, int], float]) -> Counter[str]:
+    """CPU seconds per role between two readings: each thread's growth (from 0 for one started
+    between them; one that ended between them is missing, a small underestimate)."""
+    by_role: Counter[str] = Counter()
+    for (role, tid), seconds in after.items():
+        by_role[role] += seconds - before.get((role, tid), 0.0)
     return by_role
 
 
@@ -77,11 +95,10 @@ def _sample(launch: Launch, pss: list[float], cpu: dict[str, float], duration: f
         return
     robots = [child.process.pid for child in launch.children if child.role == "robot"]
     pss.extend(value for value in map(_pss_kib, robots) if value is not None)
-    before, started = _cpu_by_role(launch), time.time()
+    before, started = _cpu_by_thread(launch), time.time()
     if done.wait(max(0.0, launch.epoch + duration - 1.0 - time.time())):
         return
-    after = _cpu_by_role(launch)
-    cpu.update({role: after[role] - before.get(role, 0.0) for role in after})
+    cpu.update(_cpu_between(before, _cpu_by_thread(launch)))
     cpu["window"] = time.time() - started
 
 
@@ -90,8 +107,10 @@ def _cpu_seconds() -> float:
     return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
-def _rows(n: int, duration: float) -> list[dict]:
-    config = validate({"run": {"robots": n, "duration": duration, "rate": 10.0}})
+def _rows(n: int, duration: float, clock_phase: str = "aligned") -> list[dict]:
+    """The rows of one live run; with `clock_phase` "random" (robots that do not all wake at once)
+    they are the benchmark `live.scale.phased`, beside the aligned ones."""
+    config = validate({"run": {"robots": n, "duration": duration, "rate": 10.0, "clock_phase": clock_phase}})
     launch = Launch(SCRIPTS.path("gossip"), config, endpoint=f"tcp/127.0.0.1:{free_loopback_port()}", status_to=None)
     pss: list[float] = []
     cpu_by_role: dict[str, float] = {}
@@ -106,23 +125,29 @@ def _rows(n: int, duration: float) -> list[dict]:
         sampler.join()
     cpu = _cpu_seconds() - cpu_before
     steps = max(summary["live_robot_steps"], 1)
+    aligned = clock_phase == "aligned"
+
+    def row(metric: str, value: float, unit: str, target: str = "") -> dict:
+        return _row(n, metric, value, unit, target if aligned else "", "live.scale" if aligned else "live.scale.phased")
+
     rows = [
-        _row(n, "start-up", summary["live_startup_s"], "s", STARTUP_TARGET.get(n, "")),
-        _row(n, "deadline misses", 100.0 * summary["live_deadline_misses"] / steps, "% of steps", "< 1" if n <= 100 else ""),
-        _row(n, "robot steps run", 100.0 * steps / (n * duration * 10.0), "% of slots"),
-        _row(n, "CPU per robot-step (all processes)", 1e3 * cpu / steps, "ms"),
+        row("start-up", summary["live_startup_s"], "s", STARTUP_TARGET.get(n, "")),
+        row("deadline misses", 100.0 * summary["live_deadline_misses"] / steps, "% of steps", "< 1" if n <= 100 else ""),
+        row("robot steps run", 100.0 * steps / (n * duration * 10.0), "% of slots"),
+        row("CPU per robot-step (all processes)", 1e3 * cpu / steps, "ms"),
     ]
     if pss:
-        rows.append(_row(n, "PSS per robot process (median)", statistics.median(pss) / 1024, "MiB"))
+        rows.append(row("PSS per robot process (median)", statistics.median(pss) / 1024, "MiB"))
     window = cpu_by_role.pop("window", 0.0)
     window_steps = window * config.run.rate * n * steps / (n * duration * config.run.rate)  # at the run's step rate
     for role in ("robot python", "robot zenoh", "hub", "world", "launcher"):
         if window_steps > 0 and role in cpu_by_role:
-            rows.append(_row(n, f"CPU per robot-step: {role}", 1e3 * cpu_by_role[role] / window_steps, "ms"))
+            rows.append(row(f"CPU per robot-step: {role}", 1e3 * cpu_by_role[role] / window_steps, "ms"))
     return rows
 
 
 def run(quick: bool = False) -> list[dict]:
     if quick:
         return _rows(5, duration=4.0)  # long enough for a CPU window between its first and last second
-    return [row for n in SIZES for row in _rows(n, DURATION)]
+    # N = 100 once more with per-robot clock phases: what aligned wake-ups cost the deadlines.
+    return [row for n in SIZES for row in _rows(n, DURATION)] + _rows(PHASED, DURATION, "random")
