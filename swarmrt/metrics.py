@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.distance import pdist, squareform
+from scipy.spatial.distance import cdist, pdist, squareform
 
 from swarmrt.config import Config
-from swarmrt.control.connectivity import edge_weights, fiedler
+from swarmrt.control.connectivity import edge_weights, fiedler_value
 from swarmrt.control.coverage import arena_polygon, covered_area
+
+_CDIST_MAX_N = 50  # see SwarmMetrics._gaps
 
 
 class SwarmMetrics:
@@ -25,17 +27,29 @@ class SwarmMetrics:
         arena = config.world.arena
         self.arena = None if arena == "none" or self.sensing_radius is None else arena_polygon(*arena)
         self._previous: np.ndarray | None = None
+        self._pairs = np.triu_indices(0, 1)  # (i, j) with i < j, pdist's order, for the last N seen
 
     def __call__(self, poses: np.ndarray) -> dict[str, float]:
         positions = poses[:, :2]
         moved = 0.0 if self._previous is None else float(np.linalg.norm(positions - self._previous, axis=1).mean())
         self._previous = positions.copy()
-        gaps = pdist(positions)  # once, for both lambda2 and the closest pair
+        gaps = self._gaps(positions)  # once, for both lambda2 and the closest pair
         values = {
-            "lambda2": fiedler(edge_weights(squareform(gaps), self.connection_range))[0],
+            # Weights of the N(N-1)/2 pairs, then the square matrix: the same entries for half the work.
+            "lambda2": fiedler_value(squareform(edge_weights(gaps, self.connection_range))),
             "min_distance": float(gaps.min()) if gaps.size else float("inf"),
             "mean_speed": moved * self.rate,
         }
         if self.arena is not None:
             values["covered_area"] = covered_area(positions, self.sensing_radius, self.arena)
         return values
+
+    def _gaps(self, positions: np.ndarray) -> np.ndarray:
+        """pdist(positions); for few robots picked from cdist's matrix (the same floats, a third of
+        pdist's per-call cost at ten robots; from about 50 robots pdist is faster)."""
+        n = len(positions)
+        if n > _CDIST_MAX_N:
+            return pdist(positions)
+        if len(self._pairs[0]) != n * (n - 1) // 2:
+            self._pairs = np.triu_indices(n, 1)
+        return cdist(positions, positions)[self._pairs]

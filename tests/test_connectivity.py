@@ -11,6 +11,7 @@ from swarmrt.control.connectivity import (
     edge_weights,
     eigen_cluster,
     fiedler,
+    fiedler_value,
     gradient_norm_bounds,
     inflate,
     lambda2_gradient,
@@ -137,6 +138,15 @@ def test_auto_method_goes_sparse_for_large_swarms():
     n = SPARSE_EIGEN_MIN_N
     weights = np.diag(np.ones(n - 1), 1) + np.diag(np.ones(n - 1), -1)
     assert fiedler(weights)[0] == pytest.approx(2.0 * (1.0 - np.cos(np.pi / n)), rel=1e-6)
+
+
+def test_the_value_alone_is_fiedlers_value_to_the_last_bit():
+    # The per-step swarm metric asks for lambda2 alone; recorded runs must not move by a bit.
+    rng = np.random.default_rng(12)
+    for n in [1, 2, 3, 4, 10, 37, 120]:
+        for spread in (0.3, 0.6, 1.2):  # dense, connected at the edge, mostly disconnected
+            weights = edge_weights(squareform(pdist(rng.uniform(0.0, spread * np.sqrt(n), size=(n, 2)))), R)
+            assert fiedler_value(weights) == fiedler(weights)[0]
 
 
 def test_sparse_method_on_disconnected_graph():

@@ -109,10 +109,10 @@ def test_a_fixed_seed_run_is_bit_for_bit_the_pinned_one(tmp_path: Path, case: st
 
 
 @pytest.mark.parametrize("case", ["ideal", "noisy"])
-def test_indexed_runs_of_puts_give_the_same_run(tmp_path: Path, case: str, monkeypatch: pytest.MonkeyPatch) -> None:
-    # Every PUT lane indexed (Packet.puts), however short: the bulk receive path meets conflicts,
-    # custom rules, removals and queries, and must give the same run bit for bit.
-    monkeypatch.setattr("swarmrt.runtime.outbox.RUN_MIN", 1)
+def test_unindexed_puts_give_the_same_run(tmp_path: Path, case: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    # Every PUT lane indexed (Packet.puts) is the default; without the index, PUTs take the
+    # one-by-one path that decoded packets take (live robots) and must give the same run bit for bit.
+    monkeypatch.setattr("swarmrt.runtime.outbox.RUN_MIN", 10**9)
     assert run_digest(tmp_path, case) == GOLDEN[case]
 
 

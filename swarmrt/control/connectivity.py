@@ -6,10 +6,12 @@ Notation follows METHOD.md: edge weight a_ij = exp((R^2 - d_ij^2)^2 / sigma) - 1
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
 import scipy.linalg
+from scipy.linalg import lapack
 import scipy.sparse
 import scipy.sparse.linalg
 from scipy.sparse.csgraph import connected_components
@@ -120,6 +122,33 @@ def fiedler(weights: np.ndarray, method: Literal["auto", "dense", "sparse"] = "a
         value, vector = _sparse_second_eigenpair(L)
     # Round-off can put the (mathematically non-negative) value a hair below zero.
     return max(float(value), 0.0), _orient(vector)
+
+
+@lru_cache(maxsize=None)
+def _syevr_workspace(n: int) -> tuple[int, int]:
+    """The workspace `scipy.linalg.eigh` gives LAPACK's dsyevr for an (n, n) matrix (it queries the same)."""
+    lwork, liwork, _ = lapack.dsyevr_lwork(n, lower=1)
+    return int(lwork), int(liwork)
+
+
+def fiedler_value(weights: np.ndarray) -> float:
+    """lambda2 alone: `fiedler(weights)[0]` bit for bit, cheaper where the dense solver runs.
+
+    There dsyevr finds a subset of eigenvalues by bisection whether or not it also computes
+    the eigenvector, so asking for the value only (and calling LAPACK as `eigh` does, without
+    its per-call checks) gives the same float; the per-step swarm metric calls this.
+    """
+    L = laplacian(weights)
+    n = L.shape[0]
+    if n == 1:
+        return 0.0
+    if n > 3 and n >= SPARSE_EIGEN_MIN_N:
+        return fiedler(weights)[0]
+    lwork, liwork = _syevr_workspace(n)
+    values, _, _, _, info = lapack.dsyevr(L, compute_v=0, range="I", il=2, iu=2, lwork=lwork, liwork=liwork, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"dsyevr failed (info={info})")
+    return max(float(values[0]), 0.0)
 
 
 def eigen_cluster(weights: np.ndarray, gap: float, max_count: int = 3) -> tuple[np.ndarray, np.ndarray]:

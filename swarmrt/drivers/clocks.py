@@ -82,6 +82,10 @@ class RobotClocks:
         rounding), and that step's grid index."""
         robots = np.asarray(robots, dtype=np.intp)
         limit = np.asarray(t, dtype=float) * self.rate * self.grid + _TOLERANCE
+        if self.grid == 1:  # aligned: step k is grid point k, so the answer is the first k above the limit
+            k = np.maximum(np.floor(limit), 0).astype(np.int64)
+            k += k <= limit
+            return k, k.copy()
         k = np.maximum(np.floor((limit * self.speed[robots] - self.phase_steps[robots]) / self.grid), 0).astype(np.int64)
         # The estimate is the last step at or before t; rounding under drift can be one off either way.
         early = (k > 0) & (self.grid_index(robots, np.maximum(k - 1, 0)) > limit)

@@ -31,6 +31,7 @@ from __future__ import annotations
 import time as wallclock
 from collections import defaultdict
 from dataclasses import dataclass, field
+from itertools import repeat
 from typing import Any
 
 import numpy as np
@@ -45,6 +46,8 @@ from swarmrt.runtime import Delivery, Packet, RobotRuntime, Script
 from swarmrt.seeding import generator
 from swarmrt.worlds import World, make_world
 from swarmrt.layout import initial_poses
+
+_new_tuple = tuple.__new__  # a named tuple from a tuple of exactly its fields
 
 @dataclass
 class _Pending:
@@ -221,22 +224,22 @@ class LockstepSim:
         if out.receiver.size == 0:
             return
         _, due = self.clocks.next_steps(out.receiver, out.arrival)
-        position_of = {s: j for j, s in enumerate(senders.tolist())}
-        for point in np.unique(due).tolist():
-            chosen = due == point
+        first, last = int(due.min()), int(due.max())
+        # Usually every delivery is due at one grid point (no jitter or per-robot delay): no masks then.
+        for point in [first] if first == last else np.unique(due).tolist():
+            chosen = slice(None) if first == last else due == point
             pending = self._pending[point]
             pending.senders.append(out.sender[chosen])
             pending.receivers.append(out.receiver[chosen])
             pending.arrivals.append(out.arrival[chosen])
             pending.sent.append(now)
-            pending.packets.append([decoded[position_of[s]] for s in out.sender[chosen].tolist()])
+            pending.packets.append(list(map(decoded.__getitem__, out.slot[chosen].tolist())))
 
     def _deliver(self, point: int, poses: np.ndarray) -> tuple[list[list[Delivery]], np.ndarray]:
         """Each robot's inbox at grid point `point`, and the (sender, receiver) pairs delivered."""
-        inboxes: list[list[Delivery]] = [[] for _ in self.ids]
         pending = self._pending.pop(point, None)
         if pending is None:
-            return inboxes, np.empty((0, 2), dtype=np.int64)
+            return [[] for _ in self.ids], np.empty((0, 2), dtype=np.int64)
         senders = np.concatenate(pending.senders)
         receivers = np.concatenate(pending.receivers)
         arrivals = np.concatenate(pending.arrivals)
@@ -244,12 +247,14 @@ class LockstepSim:
         packets = [p for chunk in pending.packets for p in chunk]
         distances, azimuths = self.link.measure(senders, receivers, poses)
         order = np.lexsort((arrivals, receivers))  # each inbox in arrival order
-        # Python scalars once for all (tolist), not one numpy scalar conversion per field.
-        rows = zip(
+        # Python scalars once for all (tolist), the deliveries built at C level, then each
+        # receiver's run of them (sorted by receiver) is its inbox.
+        fields = zip(
             senders[order].tolist(), distances[order].tolist(), azimuths[order].tolist(),
-            sent[order].tolist(), arrivals[order].tolist(), receivers[order].tolist(), order.tolist(),
+            sent[order].tolist(), arrivals[order].tolist(), map(packets.__getitem__, order.tolist()),
         )
-        for sender, distance, azimuth, sent_time, arrival, receiver, j in rows:
-            inboxes[receiver].append(Delivery(sender, distance, azimuth, sent_time, arrival, packets[j]))
+        deliveries = list(map(_new_tuple, repeat(Delivery), fields))
+        ends = np.cumsum(np.bincount(receivers, minlength=len(self.ids))).tolist()
+        inboxes = [deliveries[begin:end] for begin, end in zip([0, *ends], ends)]
         self.counters["delivered"] += len(order)
         return inboxes, np.column_stack((senders, receivers))

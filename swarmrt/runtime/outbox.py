@@ -27,9 +27,9 @@ _LANE_OF = {kind: int(lane) for kind, lane in KIND_OF.items()}  # plain ints ind
 _pack = packer.pack
 _PUT_LANE = int(Kind.STIG_PUT)
 _first, _second, _third, _fourth = itemgetter(0), itemgetter(1), itemgetter(2), itemgetter(3)
-# Fewer PUTs than this go without a `Packet.puts` index: receivers check so few one by one
-# faster than they would set up the check of a run (measured: about even at 10 to 15 PUTs).
-RUN_MIN = 16
+# Fewer PUTs than this go without a `Packet.puts` index (tests raise it to take the one-by-one
+# path); the check of a run costs less per PUT than one by one at every length.
+RUN_MIN = 1
 
 
 class MessageTooLarge(ValueError):

@@ -17,13 +17,10 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any, Callable, Iterator, NamedTuple
 
-from itertools import compress, repeat
-from operator import and_, is_not, itemgetter, le
 
 from swarmrt.runtime.messages import MAX_TIMESTAMP, Message, PutRun, StigPut, StigQuery, freeze
 
 _new_tuple = tuple.__new__  # a named tuple from a tuple of exactly its fields
-_TIMESTAMP = itemgetter(1)
 
 if TYPE_CHECKING:
     from swarmrt.runtime.robot import RobotRuntime
@@ -176,21 +173,23 @@ class VirtualStigmergy:
     def receive_run(self, run: PutRun, messages: tuple[Message, ...], encoded: tuple[bytes | None, ...]) -> None:
         """Handle a run of PUTs of this stigmergy from a packet its sender built (`Packet.puts`).
 
-        The same as `receive_put` on each in order, without a Python step per copy: a PUT
-        changes nothing where this robot holds a newer timestamp or that very entry (entries
-        are shared along a relay chain), and all of those are found at once from what it held
-        when the run began. Handling a PUT changes only its own key (a run holds each key
-        once), unless it is a conflict, whose rules may write other keys: the rest of the run
-        is then handled one by one.
+        The same as `receive_put` on each in order, with less work per copy: a PUT changes
+        nothing where this robot holds a newer timestamp or that very entry (entries are
+        shared along a relay chain), found from the run's keys and entries alone. Handling a
+        PUT changes only its own key (a run holds each key once), unless it is a conflict,
+        whose rules may write other keys: the rest of the run is then handled one by one.
         """
         _vid, start, keys, timestamps, entries = run
         stored = self.entries
-        held = list(map(stored.get, keys, repeat(_ABSENT)))
-        changing = map(and_, map(le, map(_TIMESTAMP, held), timestamps), map(is_not, held, entries))
+        get = stored.get
         send = self._host.send
-        for i in compress(range(len(keys)), changing):
-            local, entry, key = held[i], entries[i], keys[i]
-            if local[1] < entry[1]:  # newer (an unknown key is held as _ABSENT, timestamp -1): store and flood on
+        # A plain loop: on Python 3.11 it beats C-level maps over the run at every length.
+        for i, key in enumerate(keys):
+            local = get(key, _ABSENT)
+            entry = entries[i]
+            if local is entry or local[1] > timestamps[i]:
+                continue
+            if local[1] < timestamps[i]:  # newer (an unknown key is held as _ABSENT, timestamp -1): store and flood on
                 stored[key] = entry
                 self._present += (entry[0] is not None) - (local[0] is not None)
                 send(messages[start + i], (self.vid, key), True, encoded[start + i], entry)

@@ -42,23 +42,35 @@ class KinematicWorld:
         if dt < 0:
             raise ValueError(f"dt must be >= 0, got {dt}")
         heading = self._poses[:, 2]
-        left, right = self._commands.wheels.T
-        forward = (left + right) / 2
-        turn = (right - left) / self._wheel_distance * dt
-        # Exact arc: the chord has length v dt sinc(turn/2) along the mean heading; sinc keeps
-        # the straight case (turn = 0) on the same formula without dividing by zero.
-        chord = forward * dt * np.sinc(turn / (2 * np.pi))
-        mean_heading = heading + turn / 2
-        wheel_step = np.column_stack((chord * np.cos(mean_heading), chord * np.sin(mean_heading)))
-
-        velocity = self._commands.velocity
-        speed = np.hypot(velocity[:, 0], velocity[:, 1])
-        velocity = velocity * np.minimum(1.0, self._max_speed / np.maximum(speed, 1e-300))[:, None]
-        velocity_heading = np.where(speed > 0, np.arctan2(velocity[:, 1], velocity[:, 0]), heading)
-
         wheels = self._commands.drives_wheels
-        self._poses[:, :2] += np.where(wheels[:, None], wheel_step, velocity * dt)
-        self._poses[:, 2] = wrap_angle(np.where(wheels, heading + turn, velocity_heading))
+        # Each robot takes one of two motions; a motion nobody takes is not computed (most
+        # swarms drive one way), which changes no robot's result.
+        some_wheels = wheels.any()
+        all_wheels = some_wheels and wheels.all()
+        if some_wheels:
+            left, right = self._commands.wheels.T
+            forward = (left + right) / 2
+            turn = (right - left) / self._wheel_distance * dt
+            # Exact arc: the chord has length v dt sinc(turn/2) along the mean heading; sinc keeps
+            # the straight case (turn = 0) on the same formula without dividing by zero.
+            chord = forward * dt * np.sinc(turn / (2 * np.pi))
+            mean_heading = heading + turn / 2
+            wheel_step = np.column_stack((chord * np.cos(mean_heading), chord * np.sin(mean_heading)))
+        if not all_wheels:
+            velocity = self._commands.velocity
+            speed = np.hypot(velocity[:, 0], velocity[:, 1])
+            velocity = velocity * np.minimum(1.0, self._max_speed / np.maximum(speed, 1e-300))[:, None]
+            velocity_heading = np.where(speed > 0, np.arctan2(velocity[:, 1], velocity[:, 0]), heading)
+
+        if all_wheels:
+            self._poses[:, :2] += wheel_step
+            self._poses[:, 2] = wrap_angle(heading + turn)
+        elif not some_wheels:
+            self._poses[:, :2] += velocity * dt
+            self._poses[:, 2] = wrap_angle(velocity_heading)
+        else:
+            self._poses[:, :2] += np.where(wheels[:, None], wheel_step, velocity * dt)
+            self._poses[:, 2] = wrap_angle(np.where(wheels, heading + turn, velocity_heading))
         if self._arena is not None:
             np.clip(self._poses[:, :2], 0.0, self._arena, out=self._poses[:, :2])
         self.time += dt
