@@ -12,6 +12,7 @@ import csv
 import json
 import sys
 from dataclasses import dataclass
+from itertools import repeat
 from pathlib import Path
 from typing import Any, Mapping, Protocol, TextIO
 
@@ -99,7 +100,7 @@ class Recorder:
         self._events_to = events_to
 
     def metrics(self, time: float, robot: int | None, values: Mapping[str, Any]) -> None:
-        self.rows.extend((time, robot, name, value) for name, value in values.items())
+        self.rows.extend(zip(repeat(time), repeat(robot), values, values.values()))  # the rows built at C level
         for sink in self.sinks:
             sink.metrics(time, robot, values)
 

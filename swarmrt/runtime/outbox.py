@@ -87,15 +87,24 @@ class Outbox:
         for lane_number, lane in enumerate(self._lanes):
             if not lane:
                 continue
-            taken = []
-            for key, (encoded, message, _entry) in lane.items():
-                if len(encoded) > room:
-                    break
-                room -= len(encoded)
-                chosen.append(encoded)
-                messages.append(message)
-                taken.append(key)
-            items = list(map(lane.pop, taken))
+            items = list(lane.values())
+            encoded_messages = list(map(_first, items))
+            size = sum(map(len, encoded_messages))
+            if size <= room:  # the whole lane fits (the usual case): taken at C level
+                lane.clear()
+                room -= size
+                chosen += encoded_messages
+                messages += map(_second, items)
+            else:
+                taken = []
+                for key, (encoded, message, _entry) in lane.items():
+                    if len(encoded) > room:
+                        break
+                    room -= len(encoded)
+                    chosen.append(encoded)
+                    messages.append(message)
+                    taken.append(key)
+                items = list(map(lane.pop, taken))
             if lane_number == _PUT_LANE and len(items) >= RUN_MIN:
                 puts = _put_runs(len(messages) - len(items), items)
             if lane:
@@ -107,7 +116,7 @@ class Outbox:
 def _put_runs(start: int, items: list[tuple[bytes, StigPut, Any]]) -> tuple[PutRun, ...] | None:
     """The PUTs `items` (taken into a packet at `start`) as runs of one stigmergy each; None if an entry is unknown."""
     entries = tuple(map(_third, items))
-    if None in entries:
+    if not all(entries):  # an entry is a 4-tuple or None: truth is a cheaper test than == None
         return None
     puts = tuple(map(_second, items))
     vids = list(map(_first, puts))

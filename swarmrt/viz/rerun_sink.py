@@ -183,12 +183,12 @@ class RerunSink:
         for path, rows in self._scalars.items():
             if rows:
                 times, values = zip(*rows)
-                index = indexes.setdefault(times, self._indexes(times))
+                index = indexes.get(times) or indexes.setdefault(times, self._indexes(times))
                 self.recording.send_columns(path, index, rr.Scalars.columns(scalars=values))
         for path, rows in self._texts.items():
             if rows:
                 times, texts = zip(*rows)
-                index = indexes.setdefault(times, self._indexes(times))
+                index = indexes.get(times) or indexes.setdefault(times, self._indexes(times))
                 self.recording.send_columns(path, index, rr.TextLog.columns(text=texts))
         self._scalars.clear()
         self._texts.clear()
