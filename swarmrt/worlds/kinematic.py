@@ -86,8 +86,7 @@ class KinematicWorld:
             raise ValueError(f"robot_id: unknown robot id {robot_id}")
         if not self._positioning:
             return {}
-        x, y, theta = self._poses[row]
-        return {"pose": (float(x), float(y), float(theta))}
+        return {"pose": tuple(self._poses[row].tolist())}  # Python floats in one call
 
     def metrics(self) -> dict[str, float]:
         """The ideal world keeps no counters."""
