@@ -15,7 +15,7 @@ from swarmrt.drivers.lockstep import LockstepSim
 from swarmrt.recorder import Frame, Recorder
 from swarmrt.runtime import Script
 from swarmrt.viz.rerun_sink import RerunSink, open_recording
-from swarmrt.viz.scene import command_velocities
+from swarmrt.viz.scene import command_rows, world_velocities
 from swarmrt.commands import Velocity, Wheels
 
 ROBOTS, DURATION, RATE = 6, 2.0, 10.0
@@ -165,7 +165,7 @@ def test_bad_arguments_are_named():
 def test_command_velocities_in_world_frame():
     poses = np.array([[0.0, 0.0, np.pi / 2], [0.0, 0.0, np.pi / 2], [0.0, 0.0, np.pi], [0.0, 0.0, 0.0]])
     commands = {0: Velocity(1.0, 0.0, "body"), 1: Velocity(1.0, 0.0, "world"), 2: Wheels(0.2, 0.4)}
-    np.testing.assert_allclose(command_velocities([0, 1, 2, 3], poses, commands),
+    np.testing.assert_allclose(world_velocities(command_rows([0, 1, 2, 3], commands), poses[:, 2]),
                                [[0.0, 1.0], [1.0, 0.0], [-0.3, 0.0], [0.0, 0.0]], atol=1e-12)
 
 

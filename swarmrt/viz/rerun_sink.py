@@ -36,7 +36,7 @@ from swarmrt.control.connectivity import edge_weights
 from swarmrt.recorder import Frame
 from swarmrt.viz import blueprint
 from swarmrt.viz.blueprint import Clock
-from swarmrt.viz.scene import arena_outline, command_velocities, obstacle_outline, obstacles
+from swarmrt.viz.scene import arena_outline, command_rows, obstacle_outline, obstacles, world_velocities
 from swarmrt.bodies.khepera import BODY_RADIUS
 
 APPLICATION_ID = "swarmrt"
@@ -122,7 +122,7 @@ class RerunSink:
         self._trail_history: np.ndarray | None = None  # (trail_length - 1, N, 2): positions before the buffered frames
         self._ids: list[int] | None = None
         self._row_of = np.empty(0, dtype=np.int64)  # robot id -> row in the frame's poses
-        self._frames: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []  # time, poses, velocities, links
+        self._frames: list[tuple[float, np.ndarray, list, np.ndarray]] = []  # time, poses, command rows, links
         self._scalars: defaultdict[str, list[tuple[float, float]]] = defaultdict(list)
         self._texts: defaultdict[str, list[tuple[float, str]]] = defaultdict(list)
         self._last_text: dict[str, str] = {}
@@ -138,9 +138,9 @@ class RerunSink:
         ids = list(frame.ids)
         if ids != self._ids:
             self._restyle(ids)
-        poses = np.array(frame.poses, dtype=float)
-        velocities = command_velocities(ids, poses, frame.commands)
-        self._frames.append((frame.time, poses, velocities, np.asarray(frame.links, dtype=np.int64).reshape(-1, 2)))
+        # Only the commands' rows here: they are turned into the world frame for all buffered steps at once.
+        rows = command_rows(ids, frame.commands)
+        self._frames.append((frame.time, np.array(frame.poses, dtype=float), rows, np.asarray(frame.links, dtype=np.int64).reshape(-1, 2)))
         self._maybe_flush(frame.time)
 
     def metrics(self, time: float, robot: int | None, values: Mapping[str, Any]) -> None:
@@ -272,12 +272,13 @@ class RerunSink:
     def _flush_frames(self) -> None:
         if not self._frames:
             return
-        times, poses, velocities, links = zip(*self._frames)
+        times, poses, rows, links = zip(*self._frames)
         self._frames.clear()
         indexes = self._indexes(times)
         robots = np.full(len(times), len(poses[0]))
         track = np.stack(poses)  # (steps, N, 3)
-        poses, velocities = np.concatenate(poses), np.concatenate(velocities)
+        poses = np.concatenate(poses)
+        velocities = world_velocities([row for step in rows for row in step], poses[:, 2])
         positions = poses[:, :2]
         headings = BODY_RADIUS * np.column_stack((np.cos(poses[:, 2]), np.sin(poses[:, 2])))
         send = self.recording.send_columns

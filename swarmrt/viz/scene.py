@@ -42,13 +42,13 @@ def obstacle_outline(obstacle: Rectangle | Circle) -> np.ndarray:
     return np.array(shape.exterior.coords)
 
 
-def command_velocities(ids: list[int], poses: np.ndarray, commands: Mapping[int, Command]) -> np.ndarray:
-    """World-frame commanded velocity (N, 2) of each robot (rows in `ids` order; zero if none).
+def command_rows(ids: list[int], commands: Mapping[int, Command]) -> list[tuple[float, float, bool]]:
+    """(vx, vy, in the body frame) of each robot's command, rows in `ids` order; zero if none.
 
-    A body-frame velocity is rotated by the heading; wheel speeds give their mean
-    forward speed along the heading.
+    `world_velocities` turns them into the world frame: a body-frame velocity is rotated by
+    the heading; wheel speeds give their mean forward speed along the heading.
     """
-    rows = []  # (vx, vy, body frame) per robot, made into one array at the end
+    rows = []
     for robot in ids:
         command = commands.get(robot)
         if isinstance(command, Velocity):
@@ -57,8 +57,13 @@ def command_velocities(ids: list[int], poses: np.ndarray, commands: Mapping[int,
             rows.append((0.5 * (command.left + command.right), 0.0, True))
         else:
             rows.append((0.0, 0.0, True))
-    table = np.array(rows, dtype=float).reshape(len(ids), 3)
+    return rows
+
+
+def world_velocities(rows: list[tuple[float, float, bool]], headings: np.ndarray) -> np.ndarray:
+    """`command_rows` (of one step or of many, concatenated) in the world frame, one heading per row."""
+    table = np.array(rows, dtype=float).reshape(len(rows), 3)
     local, body_frame = table[:, :2], table[:, 2] != 0.0
-    cos, sin = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    cos, sin = np.cos(headings), np.sin(headings)
     rotated = np.column_stack((cos * local[:, 0] - sin * local[:, 1], sin * local[:, 0] + cos * local[:, 1]))
     return np.where(body_frame[:, None], rotated, local)
