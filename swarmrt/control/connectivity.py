@@ -6,14 +6,14 @@ Notation follows METHOD.md: edge weight a_ij = exp((R^2 - d_ij^2)^2 / sigma) - 1
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 from typing import Literal
 
 import numpy as np
 import scipy.linalg
-from scipy.linalg import lapack
 import scipy.sparse
 import scipy.sparse.linalg
+from scipy.linalg import lapack
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial.distance import pdist, squareform
 
@@ -124,7 +124,7 @@ def fiedler(weights: np.ndarray, method: Literal["auto", "dense", "sparse"] = "a
     return max(float(value), 0.0), _orient(vector)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _syevr_workspace(n: int) -> tuple[int, int]:
     """The workspace `scipy.linalg.eigh` gives LAPACK's dsyevr for an (n, n) matrix (it queries the same)."""
     lwork, liwork, _ = lapack.dsyevr_lwork(n, lower=1)
