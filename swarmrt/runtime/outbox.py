@@ -27,9 +27,9 @@ _LANE_OF = {kind: int(lane) for kind, lane in KIND_OF.items()}  # plain ints ind
 _pack = packer.pack
 _PUT_LANE = int(Kind.STIG_PUT)
 _first, _second, _third, _fourth = itemgetter(0), itemgetter(1), itemgetter(2), itemgetter(3)
-# Fewer PUTs than this go without a `Packet.puts` index: receivers check so few one by one
-# faster than they would set up the check of a run (measured: about even at 10 to 15 PUTs).
-RUN_MIN = 16
+# Fewer PUTs than this go without a `Packet.puts` index (tests raise it to take the one-by-one
+# path); the check of a run costs less per PUT than one by one at every length.
+RUN_MIN = 1
 
 
 class MessageTooLarge(ValueError):
@@ -87,15 +87,24 @@ class Outbox:
         for lane_number, lane in enumerate(self._lanes):
             if not lane:
                 continue
-            taken = []
-            for key, (encoded, message, _entry) in lane.items():
-                if len(encoded) > room:
-                    break
-                room -= len(encoded)
-                chosen.append(encoded)
-                messages.append(message)
-                taken.append(key)
-            items = list(map(lane.pop, taken))
+            items = list(lane.values())
+            encoded_messages = list(map(_first, items))
+            size = sum(map(len, encoded_messages))
+            if size <= room:  # the whole lane fits (the usual case): taken at C level
+                lane.clear()
+                room -= size
+                chosen += encoded_messages
+                messages += map(_second, items)
+            else:
+                taken = []
+                for key, (encoded, message, _entry) in lane.items():
+                    if len(encoded) > room:
+                        break
+                    room -= len(encoded)
+                    chosen.append(encoded)
+                    messages.append(message)
+                    taken.append(key)
+                items = list(map(lane.pop, taken))
             if lane_number == _PUT_LANE and len(items) >= RUN_MIN:
                 puts = _put_runs(len(messages) - len(items), items)
             if lane:
@@ -107,7 +116,7 @@ class Outbox:
 def _put_runs(start: int, items: list[tuple[bytes, StigPut, Any]]) -> tuple[PutRun, ...] | None:
     """The PUTs `items` (taken into a packet at `start`) as runs of one stigmergy each; None if an entry is unknown."""
     entries = tuple(map(_third, items))
-    if None in entries:
+    if not all(entries):  # an entry is a 4-tuple or None: truth is a cheaper test than == None
         return None
     puts = tuple(map(_second, items))
     vids = list(map(_first, puts))
