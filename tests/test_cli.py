@@ -147,3 +147,5 @@ def test_a_launch_that_missed_many_deadlines_says_why_and_what_helps() -> None:
     assert "clock_phase" not in overload_note(summary, phased)
     assert overload_note({"live_robot_steps": 20000, "live_deadline_misses": 200}, config) is None  # 1 %: quiet
     assert overload_note({"live_robot_steps": 0, "live_deadline_misses": 0}, config) is None
+    lost = overload_note({"live_robot_steps": 20000, "live_deadline_misses": 0, "live_packets_lost": 3, "live_deliveries_lost": 40}, config)
+    assert lost is not None and lost.startswith("3 packets and 40 deliveries were lost between processes (not by the radio)")

@@ -64,3 +64,57 @@ def test_garbage_on_tx_is_counted_and_dropped_and_the_hub_goes_on(hub_endpoint):
     assert hub.counters["spoofed"] == 1
     assert hub.counters["unknown_robot"] == 1
     assert hub.counters["poses_malformed"] == 1
+
+
+def test_gaps_in_a_robots_packet_numbers_are_counted_as_lost_between_processes():
+    from swarmrt.drivers.live.hub import Hub, HubConfig, HubSection
+    from swarmrt.runtime.messages import encode_packet
+
+    hub = Hub(HubConfig(hub=HubSection(robots=4)))
+    for seq in (0, 1, 4, 5):  # 2 and 3 never arrived
+        assert hub._accept(3, encode_packet(3, seq, 0.0, []))
+    assert hub.counters["packets_lost"] == 2
+    for seq in (0, 1):  # the robot started again: numbers from 0, nothing lost
+        assert hub._accept(3, encode_packet(3, seq, 0.0, []))
+    assert hub._accept(2, encode_packet(2, 7, 0.0, []))  # a robot's first packet: nothing known before it
+    assert hub.counters["packets_lost"] == 2
+
+
+def test_a_robot_counts_the_deliveries_that_never_reached_it(tmp_path):
+    from runtime_harness import load_script
+    from swarmrt.config import validate
+    from swarmrt.drivers.live.robot_process import RobotProcess
+    from swarmrt.runtime.messages import encode_packet
+
+    robot = RobotProcess(0, load_script(tmp_path, "def step(robot):\n    pass\n"), validate({}), "tcp/127.0.0.1:1", KEYS)
+    row = (1, 0.5, 0.0, -1.0, -1.0, encode_packet(1, 0, -1.0, []))
+    for sent_before, rows in ((0, [row, row]), (5, [row]), (6, [row])):  # deliveries 2-4 never arrived
+        robot._rx.append(wire.encode_deliveries(rows, sent_before))
+    assert len(robot._inbox(0.0)) == 4 and robot.counters["deliveries_lost"] == 3
+    robot._rx.append(wire.encode_deliveries([row], 0))  # a new hub counts from 0 again: nothing lost
+    assert len(robot._inbox(0.0)) == 1 and robot.counters["deliveries_lost"] == 3
+
+
+def test_the_hub_takes_in_only_what_had_arrived_so_it_releases_however_fast_samples_come():
+    # On a machine too loaded for the hub, samples arrive as fast as it takes them in: draining until
+    # empty never returned to release a delivery (200 robots on 2 cores got 1 delivery in 3).
+    from swarmrt.drivers.live.hub import Hub, HubConfig, HubSection
+    from swarmrt.runtime.messages import encode_packet
+
+    hub = Hub(HubConfig(hub=HubSection(robots=4)))
+
+    def arrive() -> None:
+        hub._incoming.append(("tx", KEYS.of("tx", 1), encode_packet(1, 0, 0.0, []), 0.0))
+
+    for _ in range(3):
+        arrive()
+    accept = hub._accept
+
+    def accept_while_another_arrives(robot: int, payload: bytes) -> bool:
+        if hub.counters["packets_in"] < 1000:  # bounded, so that draining until empty fails rather than hangs
+            arrive()
+        return accept(robot, payload)
+
+    hub._accept = accept_while_another_arrives
+    hub._drain()
+    assert hub.counters["packets_in"] == 3 and len(hub._incoming) == 3

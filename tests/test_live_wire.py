@@ -18,14 +18,14 @@ from swarmrt.commands import Velocity, Wheels
 
 
 
-def test_packet_sender_reads_the_header_of_a_runtime_packet():
-    assert wire.packet_sender(encode_packet(7, 3, 1.5, [encode_message(Broadcast("t", 1))])) == 7
+def test_packet_header_reads_the_sender_and_sequence_number_of_a_runtime_packet():
+    assert wire.packet_header(encode_packet(7, 3, 1.5, [encode_message(Broadcast("t", 1))])) == (7, 3)
 
 
 @settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=64))
 def test_garbage_is_a_bad_payload_never_another_exception(data):
-    for decode in (wire.packet_sender, wire.decode_pose, wire.decode_command, wire.decode_report, wire.decode_map, wire.decode_links):
+    for decode in (wire.packet_header, wire.decode_pose, wire.decode_command, wire.decode_report, wire.decode_map, wire.decode_links):
         try:
             decode(data)
         except wire.BadPayload:
@@ -91,3 +91,12 @@ def test_a_wrong_hub_key_is_an_error_naming_it(tmp_path):
     bad.write_text("[hub]\nrobots = 0\n")
     with pytest.raises(ConfigError, match="hub.robots"):
         load_hub_config(bad)
+
+
+def test_a_delivery_batch_carries_how_many_deliveries_the_hub_sent_before_it():
+    packet = encode_packet(2, 0, 0.0, [])
+    sent_before, [delivery] = wire.decode_delivery_batch(wire.encode_deliveries([(2, 0.5, -1.0, 1.0, 1.5, packet)], 41), 0.0)
+    assert sent_before == 41 and delivery.sender == 2
+    for count in (-1, True, 1.5, None):
+        with pytest.raises(wire.BadPayload):
+            wire.decode_delivery_batch(msgpack.packb((count, [])), 0.0)

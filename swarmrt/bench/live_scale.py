@@ -135,6 +135,10 @@ def _rows(n: int, duration: float, clock_phase: str = "aligned") -> list[dict]:
         row("deadline misses", 100.0 * summary["live_deadline_misses"] / steps, "% of steps", "< 1" if n <= 100 else ""),
         row("robot steps run", 100.0 * steps / (n * duration * 10.0), "% of slots"),
         row("CPU per robot-step (all processes)", 1e3 * cpu / steps, "ms"),
+        # Traffic Zenoh dropped between processes because the machine could not keep up: lost, not late.
+        row("packets lost between processes", 100.0 * summary["live_packets_lost"] / steps, "% of packets sent", "0"),
+        row("deliveries lost between processes", 100.0 * summary["live_deliveries_lost"] / max(summary["packets_delivered"], 1),
+            "% of deliveries", "0"),
     ]
     if pss:
         rows.append(row("PSS per robot process (median)", statistics.median(pss) / 1024, "MiB"))

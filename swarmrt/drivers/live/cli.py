@@ -320,14 +320,20 @@ MISSES_NOTED = 0.01
 
 
 def overload_note(summary: dict[str, Any], config: Config) -> str | None:
-    """What to say when many robot steps missed their deadline (the machine ran short of CPU), or None."""
+    """What to say when many robot steps missed their deadline or traffic was lost between processes
+    (the machine ran short of CPU), or None."""
     steps = summary.get("live_robot_steps", 0)
-    if not steps or summary["live_deadline_misses"] / steps <= MISSES_NOTED:
+    lost = summary.get("live_packets_lost", 0), summary.get("live_deliveries_lost", 0)
+    missed = bool(steps) and summary["live_deadline_misses"] / steps > MISSES_NOTED
+    if not missed and not any(lost):
         return None
-    share = 100.0 * summary["live_deadline_misses"] / steps
-    text = (f"{share:.1f} % of robot steps missed their deadline: this machine ran short of CPU for "
-            f"{config.run.robots} robots at {config.run.rate:g} Hz, and their timing was not the configured one. "
-            "Fewer robots or a lower run.rate help")
+    said = []
+    if missed:
+        said.append(f"{100.0 * summary['live_deadline_misses'] / steps:.1f} % of robot steps missed their deadline")
+    if any(lost):
+        said.append(f"{lost[0]} packets and {lost[1]} deliveries were lost between processes (not by the radio)")
+    text = (f"{' and '.join(said)}: this machine ran short of CPU for {config.run.robots} robots at "
+            f"{config.run.rate:g} Hz, and their timing and radio were not the configured ones. Fewer robots or a lower run.rate help")
     if config.run.clock_phase == "aligned":
         text += '; so does run.clock_phase = "random" (robots that do not all wake at once, as real ones)'
     return text + " (docs/scale.md)."

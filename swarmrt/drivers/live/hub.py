@@ -54,6 +54,7 @@ COUNTER_NAMES = (
     "poses_malformed",
     "poses_withdrawn",
     "rx_messages",
+    "packets_lost",
 )
 
 
@@ -112,6 +113,8 @@ class Hub:
         self._due: list[tuple[float, int, int, int, float, bytes]] = []
         self._order = itertools.count()
         self._links: set[tuple[int, int]] = set()  # (sender, receiver) delivered since the last `hub/links`
+        self._last_seq: dict[int, int] = {}  # each robot's last packet sequence number heard
+        self._sent_to: Counter[int] = Counter()  # deliveries sent to each receiver so far
 
     def run(self, stop: threading.Event, ready: threading.Event | None = None) -> Counter[str]:
         """Open the router, serve until `stop` is set, publish and return the final counters."""
@@ -157,9 +160,12 @@ class Hub:
         return receive
 
     def _drain(self) -> None:
-        """Take in everything received: poses as they come, packets in one batch through the link model."""
+        """Take in what was received by now: poses as they come, packets in one batch through the link model.
+
+        Only what had arrived when it began: on a machine too loaded for the hub to keep up, samples
+        arrive as fast as they are taken in, and draining until empty would never release a delivery."""
         packets: list[tuple[int, bytes, float]] = []
-        while self._incoming:
+        for _ in range(len(self._incoming)):
             kind, key, payload, received = self._incoming.popleft()
             robot = robot_id_of(key)
             if robot is None or robot >= self.n_robots:
@@ -194,13 +200,19 @@ class Hub:
             self.counters["oversized"] += 1
             return False
         try:
-            sender = wire.packet_sender(payload)
+            sender, seq = wire.packet_header(payload)
         except wire.BadPayload:
             self.counters["malformed"] += 1
             return False
         if sender != robot:
             self.counters["spoofed"] += 1  # a robot speaks only as itself
             return False
+        # A robot numbers its packets one by one: a gap is packets lost on the way here (Zenoh drops
+        # what a loaded machine cannot carry); a lower number is a robot that started again.
+        last = self._last_seq.get(robot)
+        if last is not None and seq > last + 1:
+            self.counters["packets_lost"] += seq - last - 1
+        self._last_seq[robot] = seq
         return True
 
     def _transmit(self, packets: list[tuple[int, bytes, float]]) -> None:
@@ -232,7 +244,8 @@ class Hub:
         for (arrival, _, receiver, sender, sent, packet), distance, azimuth in zip(due, distances.tolist(), azimuths.tolist()):
             batches[receiver].append((sender, distance, azimuth, sent, arrival, packet))
         for receiver, rows in batches.items():
-            session.put(self.keys.of("rx", receiver), wire.encode_deliveries(rows))
+            session.put(self.keys.of("rx", receiver), wire.encode_deliveries(rows, self._sent_to[receiver]))
+            self._sent_to[receiver] += len(rows)
             self._links.update((row[0], receiver) for row in rows)
         self.counters["delivered"] += len(due)
         self.counters["rx_messages"] += len(batches)

@@ -579,6 +579,9 @@ class Launch:
             "live_startup_s": round(self.startup_time, 2),
             "live_robot_steps": robot_steps,
             "live_deadline_misses": totals["deadline_misses"],
+            # Lost between processes, not by the radio: robot -> hub packets, hub -> robot deliveries.
+            "live_packets_lost": hub.get("packets_lost", 0),
+            "live_deliveries_lost": totals["deliveries_lost"],
             "live_robots_reported": len(robots),
             "live_body_faults": sorted(self.faulted_robots | {int(who) for who, s in robots.items() if s.get("body_fault")}),
             "live_interrupted": self.interrupted,

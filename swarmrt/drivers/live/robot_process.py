@@ -126,7 +126,9 @@ class RobotProcess:
         self.keys = keys
         self.clocks = RobotClocks(config)
         self.runtime = RobotRuntime(robot_id, script, params=config.params, packet_bytes=config.link.packet_bytes, seed=config.run.seed)
-        self.counters: Counter[str] = Counter(steps=0, deadline_misses=0, slots_skipped=0, rx_malformed=0, pose_malformed=0)
+        self.counters: Counter[str] = Counter(steps=0, deadline_misses=0, slots_skipped=0, rx_malformed=0, pose_malformed=0,
+                                              deliveries_lost=0)
+        self._rx_accounted = 0  # deliveries the hub sent this robot that it has received or counted as lost
         self.sink = sink
         self._hub = hub
         self._credentials = credentials
@@ -289,9 +291,16 @@ class RobotProcess:
         received, self._held = self._held, []
         while self._rx:
             try:
-                received.extend(wire.decode_deliveries(self._rx.popleft(), self._epoch))
+                sent_before, deliveries = wire.decode_delivery_batch(self._rx.popleft(), self._epoch)
             except wire.BadPayload:
                 self.counters["rx_malformed"] += 1
+                continue
+            # The hub counts what it sent: a batch that starts past what arrived means batches lost on the
+            # way (Zenoh drops what a loaded machine cannot carry); one that starts before is a new hub.
+            if sent_before >= self._rx_accounted:
+                self.counters["deliveries_lost"] += sent_before - self._rx_accounted
+            self._rx_accounted = sent_before + len(deliveries)
+            received.extend(deliveries)
         inbox = [delivery for delivery in received if delivery.sent_time < now]
         self._held = [delivery for delivery in received if delivery.sent_time >= now]
         return inbox

@@ -33,45 +33,52 @@ def _finite(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
-def packet_sender(data: bytes) -> int:
-    """The sender id in a packet's header, reading nothing past it (BadPayload if not a packet header)."""
+def packet_header(data: bytes) -> tuple[int, int]:
+    """(sender id, sequence number) from a packet's header, reading nothing past them (BadPayload if not a packet header)."""
     unpacker = msgpack.Unpacker(raw=False, max_buffer_size=max(len(data), 1))
     unpacker.feed(data)
     try:
         if unpacker.read_array_header() != 5 or unpacker.unpack() != VERSION:
             raise BadPayload("not a packet of this version")
-        sender = unpacker.unpack()
+        sender, seq = unpacker.unpack(), unpacker.unpack()
     except BadPayload:
         raise
     except Exception as error:
         raise BadPayload(f"bad packet header: {error}") from None
-    if not isinstance(sender, int) or isinstance(sender, bool):
-        raise BadPayload("packet sender is not an int")
-    return sender
+    if not (type(sender) is int and type(seq) is int):
+        raise BadPayload("packet sender and sequence number are not ints")
+    return sender, seq
 
 
 # -- rx/<id>: deliveries ---------------------------------------------------------------
 
 
-def encode_deliveries(rows: list[tuple[int, float, float, float, float, bytes]]) -> bytes:
-    """A batch of (sender, distance, azimuth, sent_time, arrival_time, packet) for one receiver; times are epoch s."""
-    return msgpack.packb(rows, use_bin_type=True)
+def encode_deliveries(rows: list[tuple[int, float, float, float, float, bytes]], sent_before: int = 0) -> bytes:
+    """A batch of (sender, distance, azimuth, sent_time, arrival_time, packet) for one receiver, after the
+    `sent_before` deliveries the hub sent it before (so it can count those that never reached it); times are epoch s."""
+    return msgpack.packb((sent_before, rows), use_bin_type=True)
 
 
-def decode_deliveries(data: bytes, epoch: float) -> list[Delivery]:
-    """The batch as runtime deliveries, times shifted to the run's clock (seconds since `epoch`)."""
-    rows = _unpack(data)
-    if not isinstance(rows, list):
-        raise BadPayload("a delivery batch is an array")
+def decode_delivery_batch(data: bytes, epoch: float) -> tuple[int, list[Delivery]]:
+    """(deliveries the hub sent before this batch, the batch as runtime deliveries), times shifted to the
+    run's clock (seconds since `epoch`)."""
+    batch = _unpack(data)
+    if not (isinstance(batch, list) and len(batch) == 2 and type(batch[0]) is int and batch[0] >= 0 and isinstance(batch[1], list)):
+        raise BadPayload("a delivery batch is [deliveries sent before it, [delivery, ...]]")
     deliveries = []
-    for row in rows:
+    for row in batch[1]:
         if not (isinstance(row, list) and len(row) == 6 and isinstance(row[0], int) and isinstance(row[5], bytes)):
             raise BadPayload("a delivery is [sender, distance, azimuth, sent, arrival, packet]")
         if not all(map(_finite, row[1:5])):
             raise BadPayload("delivery measurements and times must be finite numbers")
         sender, distance, azimuth, sent, arrival, packet = row
         deliveries.append(Delivery(sender, float(distance), float(azimuth), sent - epoch, arrival - epoch, packet))
-    return deliveries
+    return batch[0], deliveries
+
+
+def decode_deliveries(data: bytes, epoch: float) -> list[Delivery]:
+    """The deliveries of a batch (`decode_delivery_batch` without its count)."""
+    return decode_delivery_batch(data, epoch)[1]
 
 
 # -- pose/<id> and sense/<id> -----------------------------------------------------------
