@@ -149,3 +149,6 @@ def test_a_launch_that_missed_many_deadlines_says_why_and_what_helps() -> None:
     assert overload_note({"live_robot_steps": 0, "live_deadline_misses": 0}, config) is None
     lost = overload_note({"live_robot_steps": 20000, "live_deadline_misses": 0, "live_packets_lost": 3, "live_deliveries_lost": 40}, config)
     assert lost is not None and lost.startswith("3 packets and 40 deliveries were lost between processes (not by the radio)")
+    behind = {"live_robot_steps": 20000, "live_deadline_misses": 0, "packets_delivered": 1000, "live_deliveries_late": 11}
+    assert overload_note(behind, config).startswith("the hub released 11 deliveries over 10 ms late")
+    assert overload_note(behind | {"live_deliveries_late": 10}, config) is None  # 1 % of the deliveries: quiet

@@ -118,3 +118,17 @@ def test_the_hub_takes_in_only_what_had_arrived_so_it_releases_however_fast_samp
     hub._accept = accept_while_another_arrives
     hub._drain()
     assert hub.counters["packets_in"] == 3 and len(hub._incoming) == 3
+
+
+def test_deliveries_released_well_after_their_due_time_are_counted_late():
+    import heapq
+
+    from swarmrt.drivers.live.hub import LATE, Hub, HubConfig, HubSection
+
+    hub = Hub(HubConfig(hub=HubSection(robots=4, release_window=0.002)))
+    sent: list[str] = []
+    session = type("Session", (), {"put": lambda self, key, payload: sent.append(key)})()
+    for due in (10.0, 10.5):
+        heapq.heappush(hub._due, (due, next(hub._order), 1, 0, due - 0.1, b"packet"))
+    hub._release(session, now=10.5 + 0.002 + LATE / 2)  # the first one LATE behind, the second in time
+    assert hub.counters["delivered"] == 2 and hub.counters["late"] == 1 and sent == [KEYS.of("rx", 1).replace("hubtest", "default")]

@@ -139,6 +139,9 @@ def _rows(n: int, duration: float, clock_phase: str = "aligned") -> list[dict]:
         row("packets lost between processes", 100.0 * summary["live_packets_lost"] / steps, "% of packets sent", "0"),
         row("deliveries lost between processes", 100.0 * summary["live_deliveries_lost"] / max(summary["packets_delivered"], 1),
             "% of deliveries", "0"),
+        # A hub that runs behind: deliveries released over 10 ms late, packets it never took in.
+        row("deliveries late (> 10 ms)", 100.0 * summary["live_deliveries_late"] / max(summary["packets_delivered"], 1), "% of deliveries"),
+        row("packets the hub never took in", 100.0 * summary["live_packets_unprocessed"] / steps, "% of packets sent"),
     ]
     if pss:
         rows.append(row("PSS per robot process (median)", statistics.median(pss) / 1024, "MiB"))

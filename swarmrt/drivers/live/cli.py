@@ -323,15 +323,18 @@ def overload_note(summary: dict[str, Any], config: Config) -> str | None:
     """What to say when many robot steps missed their deadline or traffic was lost between processes
     (the machine ran short of CPU), or None."""
     steps = summary.get("live_robot_steps", 0)
-    lost = summary.get("live_packets_lost", 0), summary.get("live_deliveries_lost", 0)
+    lost = summary.get("live_packets_lost", 0) + summary.get("live_packets_unprocessed", 0), summary.get("live_deliveries_lost", 0)
     missed = bool(steps) and summary["live_deadline_misses"] / steps > MISSES_NOTED
-    if not missed and not any(lost):
-        return None
     said = []
     if missed:
         said.append(f"{100.0 * summary['live_deadline_misses'] / steps:.1f} % of robot steps missed their deadline")
     if any(lost):
         said.append(f"{lost[0]} packets and {lost[1]} deliveries were lost between processes (not by the radio)")
+    late = summary.get("live_deliveries_late", 0)
+    if late > MISSES_NOTED * summary.get("packets_delivered", 0):
+        said.append(f"the hub released {late} deliveries over 10 ms late")
+    if not said:
+        return None
     text = (f"{' and '.join(said)}: this machine ran short of CPU for {config.run.robots} robots at "
             f"{config.run.rate:g} Hz, and their timing and radio were not the configured ones. Fewer robots or a lower run.rate help")
     if config.run.clock_phase == "aligned":

@@ -41,6 +41,9 @@ from swarmrt.seeding import generator
 _NOWHERE = 1e9
 # The scheduler wakes at least this often even with nothing due, to publish counters and see `stop`.
 _MAX_IDLE = 0.1
+# A delivery released this long (s) after its due time plus the release window is counted `late`:
+# the hub ran behind (a machine too loaded for it), and robots saw more latency than configured.
+LATE = 0.01
 
 COUNTER_NAMES = (
     "packets_in",
@@ -55,6 +58,8 @@ COUNTER_NAMES = (
     "poses_withdrawn",
     "rx_messages",
     "packets_lost",
+    "late",
+    "unprocessed",
 )
 
 
@@ -141,6 +146,7 @@ class Hub:
                 wait = _MAX_IDLE if not self._due else self._due[0][0] + self.config.hub.release_window - time.time()
                 if not self._incoming and wait > 0:
                     self._wake.wait(min(wait, _MAX_IDLE))
+            self.counters["unprocessed"] = len(self._incoming)  # received, never taken in: the hub ran behind
             session.put(self.keys.counters, wire.encode_map(self._counters_message()))
             tx.undeclare()
             pose.undeclare()
@@ -249,6 +255,8 @@ class Hub:
             self._links.update((row[0], receiver) for row in rows)
         self.counters["delivered"] += len(due)
         self.counters["rx_messages"] += len(batches)
+        overdue = now - self.config.hub.release_window - LATE
+        self.counters["late"] += sum(1 for delivery in due if delivery[0] < overdue)
 
 
 def format_counters(counters: dict[str, int]) -> str:

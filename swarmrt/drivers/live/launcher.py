@@ -582,6 +582,9 @@ class Launch:
             # Lost between processes, not by the radio: robot -> hub packets, hub -> robot deliveries.
             "live_packets_lost": hub.get("packets_lost", 0),
             "live_deliveries_lost": totals["deliveries_lost"],
+            # Released over 10 ms behind schedule, and packets the hub never took in: it ran behind.
+            "live_deliveries_late": hub.get("late", 0),
+            "live_packets_unprocessed": hub.get("unprocessed", 0),
             "live_robots_reported": len(robots),
             "live_body_faults": sorted(self.faulted_robots | {int(who) for who, s in robots.items() if s.get("body_fault")}),
             "live_interrupted": self.interrupted,
