@@ -219,7 +219,8 @@ class LockstepSim:
         if senders.size == 0:
             return
         self.counters["sent"] += senders.size
-        # Each sender's packet as its receivers decode it, built by its out-queue (no decoding needed).
+        # Each sender's packet as its receivers decode it, built by its out-queue (no decoding
+        # needed), or its bytes with `decode` (each receiver decodes them, as a live robot does).
         decoded = [packets[i] if self.decode else self.runtimes[i].sent for i in senders.tolist()]
         out = self.link.transmissions(senders, poses[:, :2], now)
         self.counters["lost"] += out.lost

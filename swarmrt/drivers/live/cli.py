@@ -315,7 +315,8 @@ def cmd_launch(args: argparse.Namespace) -> int:
     return 130 if summary["live_interrupted"] else 0
 
 
-# Deadline misses above this share of the steps are worth a note at the end of a launch.
+# Deadline misses above this share of the steps, or late deliveries above this share of the
+# deliveries, are worth a note at the end of a launch.
 MISSES_NOTED = 0.01
 
 
@@ -323,13 +324,13 @@ def overload_note(summary: dict[str, Any], config: Config) -> str | None:
     """What to say when many robot steps missed their deadline or traffic was lost between processes
     (the machine ran short of CPU), or None."""
     steps = summary.get("live_robot_steps", 0)
-    lost = summary.get("live_packets_lost", 0) + summary.get("live_packets_unprocessed", 0), summary.get("live_deliveries_lost", 0)
-    missed = bool(steps) and summary["live_deadline_misses"] / steps > MISSES_NOTED
+    packets_lost = summary.get("live_packets_lost", 0) + summary.get("live_packets_unprocessed", 0)
+    deliveries_lost = summary.get("live_deliveries_lost", 0)
     said = []
-    if missed:
+    if steps and summary["live_deadline_misses"] / steps > MISSES_NOTED:
         said.append(f"{100.0 * summary['live_deadline_misses'] / steps:.1f} % of robot steps missed their deadline")
-    if any(lost):
-        said.append(f"{lost[0]} packets and {lost[1]} deliveries were lost between processes (not by the radio)")
+    if packets_lost or deliveries_lost:
+        said.append(f"{packets_lost} packets and {deliveries_lost} deliveries were lost between processes (not by the radio)")
     late = summary.get("live_deliveries_late", 0)
     if late > MISSES_NOTED * summary.get("packets_delivered", 0):
         said.append(f"the hub released {late} deliveries over 10 ms late")
