@@ -258,10 +258,10 @@ def test_a_collision_margin_holds_neighbours_apart_without_pushing_them_back():
     assert held.u[0] == pytest.approx(0.0, abs=1e-9)
     for distance in (0.24, 0.255, 0.27, 0.3, 0.5):
         squared = np.array([distance**2])
-        plain, margin = ConnectivityQP(4)._collision_bounds(squared), ConnectivityQP(4, margin=0.02)._collision_bounds(squared)
+        plain, margin = ConnectivityQP(4)._collision_bounds(squared, np.zeros(1))[0], ConnectivityQP(4, margin=0.02)._collision_bounds(squared, np.zeros(1))[0]
         assert margin[0] >= plain[0] if distance >= D_MIN else margin[0] == plain[0]
     far = np.array([0.3**2])
-    assert ConnectivityQP(4, margin=0.02)._collision_bounds(far)[0] == pytest.approx(-GAMMA * (0.3**2 - 0.27**2) / 2)
+    assert ConnectivityQP(4, margin=0.02)._collision_bounds(far, np.zeros(1))[0][0] == pytest.approx(-GAMMA * (0.3**2 - 0.27**2) / 2)
 
 
 def test_squeezed_between_neighbours_the_robot_backs_out_of_the_worst_overlap():

@@ -210,6 +210,7 @@ class ConnectivityQP:
         gradient: np.ndarray,
         rel_neighbors: np.ndarray,
         share: float | None = None,
+        advance: np.ndarray | None = None,
     ) -> QPResult:
         """The command closest to `u_des` (2,) under the connectivity, collision and speed rows,
         or the least-violating one when they have no common point (module docstring).
@@ -217,6 +218,9 @@ class ConnectivityQP:
         lambda2: current (possibly delay-inflated) Fiedler value; epsilon: margin (None = the
         constructor's); gradient: d lambda2 / d x_i (2,); rel_neighbors: (k, 2) rows x_i - x_j;
         share: this robot's part of the global constraint (None = 1 / n_robots).
+        advance: (k,) how far (m) each neighbour may have come closer since its position was
+        measured (u_max times the position's age; None = every position is current), see
+        `_collision_bounds`.
         Several connectivity rows: lambda2 (m,) and gradient (m, 2), one row per eigenvalue
         (e.g. every eigenvalue close to lambda2, whose eigenvectors the v2 gradient ignores).
         Numerical trouble never raises: it gives regime STOPPED and u = 0.
@@ -234,7 +238,10 @@ class ConnectivityQP:
         share = 1.0 / self.n_robots if share is None else float(share)
         if share < 0:
             raise ValueError(f"share must be non-negative, got {share!r}")
-        data = (u_des, gradients, rel_neighbors, lambdas, np.array([epsilon, share]))
+        advance = np.zeros(len(rel_neighbors)) if advance is None else np.asarray(advance, dtype=float)
+        if advance.shape != (len(rel_neighbors),):
+            raise ValueError(f"advance must have shape ({len(rel_neighbors)},), one per neighbor, got {advance.shape}")
+        data = (u_des, gradients, rel_neighbors, lambdas, np.array([epsilon, share]), advance)
         if not all(np.isfinite(part).all() for part in data):
             return _stopped()
 
@@ -246,8 +253,8 @@ class ConnectivityQP:
             self._build(max(count, 2 * self._capacity))
         active = slice(0, 1 + count)
         rows = np.vstack([gradients, 2.0 * rel_neighbors])
-        squared = np.einsum("ij,ij->i", rel_neighbors, rel_neighbors)
-        bounds = np.concatenate([-(lambdas - epsilon) * share, self._collision_bounds(squared)])
+        collision, push = self._collision_bounds(np.einsum("ij,ij->i", rel_neighbors, rel_neighbors), advance)
+        bounds = np.concatenate([-(lambdas - epsilon) * share, collision])
         # Unit rows make every bound a signed distance in velocity space (m/s): a gradient of 1e-5
         # and a neighbor row of 1 are then equally well conditioned for OSQP, and one tolerance fits all.
         norms = np.linalg.norm(rows, axis=1)
@@ -266,6 +273,8 @@ class ConnectivityQP:
             bounds[:m] = np.minimum(bounds[:m], reach)
             demanding[:m] = False
         bounds[degenerate & ~demanding] = -np.inf
+        pushing = np.isfinite(push) & ~degenerate[m:]
+        push_level = (rows[m:][pushing], push[pushing])  # the band's push-back, below every other row
         self._matrix[1 : 1 + self._capacity] = 0.0
         self._lower[1 : 1 + self._capacity] = -np.inf
         self._matrix[active] = rows
@@ -277,7 +286,7 @@ class ConnectivityQP:
         iterations = 0
         possible = not demanding.any() and not (bounds > self.u_max).any()
         # The QP's optimum is u_des itself whenever u_des is feasible: skip the solver then.
-        if possible and self._satisfied(u_des):
+        if possible and self._satisfied(u_des) and _meets(u_des, push_level, self.tolerance):
             return QPResult(u_des.copy(), Regime.EXACT, self._connectivity_active(u_des), 0, saturated=capped)
         feasible = possible and self._feasible()
         limited = False
@@ -286,18 +295,20 @@ class ConnectivityQP:
             capped = capped or limited
         if feasible and not capped:
             u, iterations = self._solve_exact(u_des)
-            if u is not None:
+            if u is not None and _meets(u, push_level, self.tolerance):
                 return QPResult(u, Regime.EXACT, self._connectivity_active(u), iterations)
         else:
             self._restart()  # as after a failed solve: the next exact problem starts cold, as it always did
         if not feasible and self.fallback == "stop":
             return _stopped(iterations)
-        # Priorities: speed polygon (hard), then collision rows, then connectivity rows. On a
-        # feasible problem both levels hold and this is the exact optimum, computed exactly.
+        # Priorities: speed polygon (hard), then collision rows, then connectivity rows, then the
+        # band's push-back.
         collision_rows = np.isfinite(bounds[m:])
-        u, (collision_violation, _) = _lexicographic(
+        # On a feasible problem both levels hold and this is the exact optimum, computed exactly;
+        # the band's push-back then moves it as far out as the exact rows leave room for.
+        u, (collision_violation, *_) = _lexicographic(
             -self._polygon_normals, np.full(len(self._polygon_normals), -self._polygon_offset),
-            [(rows[m:][collision_rows], bounds[m:][collision_rows]), (rows[:m], bounds[:m])],
+            [(rows[m:][collision_rows], bounds[m:][collision_rows]), (rows[:m], bounds[:m]), push_level],
             u_des,
         )
         violation = self._connectivity_violation(u)
@@ -309,15 +320,45 @@ class ConnectivityQP:
         regime = Regime.RELAXED if collision_violation <= self.tolerance else Regime.SQUEEZED
         return QPResult(u, regime, True, iterations, violation, saturated=capped)  # iterations: the exact attempt
 
-    def _collision_bounds(self, squared: np.ndarray) -> np.ndarray:
-        """Bounds of the collision rows 2 (x_i - x_j) . u >= bound for squared distances d^2:
-        -gamma (d^2 - d_min^2) / 2 (METHOD.md), or with a margin the barrier of d_min + margin,
-        held at 0 (no approach, no push-out) between d_min and d_min + margin."""
+    def _collision_bounds(self, squared: np.ndarray, advance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The collision rows' bounds, 2 (x_i - x_j) . u >= bound, for measured squared distances d^2, and the
+        band's push-back (m/s along the unit row, -inf where none).
+
+        Hard rows: -gamma (d^2 - d_min^2) / 2 (METHOD.md), or with a margin the barrier of
+        d_min + margin, held at 0 (no approach, no push-out) between d_min and d_min + margin.
+        A neighbour whose position is `advance` old (m at u_max) is taken that much closer along
+        the same line, which makes its row stricter, but never a push-out its measured
+        distance does not demand: a worst-case guess is not allowed to fight the connectivity row.
+        The push-back is the barrier of d_min + margin continued into the band (the distance by
+        which the neighbour may have come closer included), saturated at its value at d_min; it
+        ranks below every other row (`solve`), so it never makes a step infeasible and is met
+        as far as the connectivity row can spare."""
         if self.margin == 0.0:
-            return -self.gamma * (squared - self.d_min**2) / 2.0
-        outer = np.maximum(squared - (self.d_min + self.margin) ** 2, 0.0)
-        inner = np.minimum(squared - self.d_min**2, 0.0)
-        return -self.gamma * (outer + inner) / 2.0
+            hard = -self.gamma * (squared - self.d_min**2) / 2.0
+        else:
+            outer = np.maximum(squared - (self.d_min + self.margin) ** 2, 0.0)
+            inner = np.minimum(squared - self.d_min**2, 0.0)
+            hard = -self.gamma * (outer + inner) / 2.0
+        distance = np.sqrt(squared)
+        closer = advance > 0
+        nearest = np.where(closer, np.maximum(distance - advance, 1e-9), distance)
+        push = self._band_push(nearest)
+        if closer.any():
+            stricter, _ = self._collision_bounds(nearest**2, np.zeros_like(nearest))
+            scale = 2.0 * np.maximum(distance, 1e-12)  # the unit row's norm: bounds compared in m/s
+            capped = np.minimum(stricter / (2.0 * nearest), np.maximum(hard / scale, 0.0)) * scale
+            hard = np.where(closer, np.maximum(capped, hard), hard)
+        return hard, push
+
+    def _band_push(self, distance: np.ndarray) -> np.ndarray:
+        """The push-back (m/s away from the neighbour) inside the band d < d_min + margin: -inf elsewhere."""
+        outer = self.d_min + self.margin
+        if self.margin == 0.0:
+            return np.full(len(distance), -np.inf)
+        ceiling = self.gamma * (outer**2 - self.d_min**2) / (4.0 * self.d_min)
+        with np.errstate(divide="ignore"):
+            push = np.minimum(self.gamma * (outer**2 - distance**2) / (4.0 * distance), ceiling)
+        return np.where(distance < outer, push, -np.inf)
 
     def _cap_at_hard_reach(self, rows: np.ndarray, bounds: np.ndarray) -> tuple[bool, bool]:
         """Cap each connectivity bound at the fastest rise the robot's hard rows allow: the best
@@ -424,6 +465,12 @@ def _lexicographic(
     candidates = np.vstack([_vertices(A, b, A, b), projections[_inside(projections, A, b)]])
     nearest = np.argmin(np.einsum("ij,ij->i", candidates - u_des, candidates - u_des))
     return candidates[nearest], violations
+
+
+def _meets(u: np.ndarray, level: tuple[np.ndarray, np.ndarray], tolerance: float) -> bool:
+    """Whether u meets every row G u >= h of a level."""
+    G, h = level
+    return bool((G @ u >= h - tolerance).all())
 
 
 def _vertices(lines: np.ndarray, offsets: np.ndarray, A: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -137,25 +137,27 @@ def desired_velocity(robot, swarm_size, own, rel, heard):
 
 
 def measure_neighbors(robot, own, heading):
-    """Ids, distances and x_i - x_j (world frame) of the neighbours heard now, and of those heard
-    within params.neighbor_hold seconds: with jitter, loss or robots on their own clock phases a
-    neighbour's packet does not arrive in every step, and a row without it would unlink the pair.
-    A held neighbour is placed where it was heard; it may have moved u_max per second since, so
-    its distance is taken that much longer (the delay heuristic's worst case for one robot)."""
+    """Ids, distances, x_i - x_j (world frame) and position ages (s) of the neighbours heard now, and of
+    those heard within params.neighbor_hold seconds: with jitter, loss or robots on their own clock
+    phases a neighbour's packet does not arrive in every step, and a row without it would unlink the
+    pair. A held neighbour is placed where it was heard; it may have moved u_max per second since, so
+    its distance is taken that much longer (the delay heuristic's worst case for one robot), and its
+    collision row that much shorter (swarmrt.control.cbf, `advance`)."""
     now = robot.time
     for n in robot.neighbors:
         bearing = heading + n.azimuth
         heard[n.id] = (own + n.distance * np.array([math.cos(bearing), math.sin(bearing)]), now, n.distance)
-    ids, distances, rel = [], [], []
+    ids, distances, rel, ages = [], [], [], []
     for robot_id, (position, when, distance) in sorted(heard.items(), key=lambda item: item[1][1] != now):
         if when == now:
-            ids.append(robot_id), distances.append(distance), rel.append(own - position)
+            ids.append(robot_id), distances.append(distance), rel.append(own - position), ages.append(0.0)
         elif now - when <= settings["neighbor_hold"]:
             offset = own - position
             held = float(np.hypot(*offset)) + settings["u_max"] * (now - when)
             if held <= settings["R"]:
-                ids.append(robot_id), distances.append(held), rel.append(offset)
-    return np.array(ids, dtype=np.int64), np.array(distances), np.array(rel, dtype=float).reshape(-1, 2)
+                ids.append(robot_id), distances.append(held), rel.append(offset), ages.append(now - when)
+    return (np.array(ids, dtype=np.int64), np.array(distances), np.array(rel, dtype=float).reshape(-1, 2),
+            np.array(ages))
 
 
 def step(robot):
@@ -168,7 +170,7 @@ def step(robot):
         return
     settings["had_pose"] = True
     x, y, heading = robot.pose
-    neighbor_ids, measured, rel = measure_neighbors(robot, np.array([x, y]), heading)
+    neighbor_ids, measured, rel, ages_heard = measure_neighbors(robot, np.array([x, y]), heading)
 
     rows = robot.stigmergy(ROWS)
     rows.put(robot.id, encode_row(neighbor_ids, measured))
@@ -199,7 +201,7 @@ def step(robot):
 
     swarm_size = settings["N"] or len(ids)
     u_des = desired_velocity(robot, swarm_size, np.array([x, y]), rel, set(neighbor_ids.tolist()))
-    result = qp.solve(u_des, lambdas, None, gradients, rel, share=share)
+    result = qp.solve(u_des, lambdas, None, gradients, rel, share=share, advance=u_max * ages_heard)
     robot.set_velocity(float(result.u[0]), float(result.u[1]))
     robot.log("lambda2_estimate", float(lambdas[0]))
     robot.log("qp_regime", int(result.regime))
