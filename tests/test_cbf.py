@@ -264,6 +264,80 @@ def test_a_collision_margin_holds_neighbours_apart_without_pushing_them_back():
     assert ConnectivityQP(4, margin=0.02)._collision_bounds(far, np.zeros(1))[0][0] == pytest.approx(-GAMMA * (0.3**2 - 0.27**2) / 2)
 
 
+def test_the_band_pushes_back_as_far_as_the_connectivity_row_can_spare():
+    """A neighbour 0.27 m ahead, inside the band of margin 0.06 (d_min + margin = 0.31): the robot is
+    pushed back at the barrier of 0.31's rate when the connectivity row does not care, at the rate
+    lambda2 can spare when the gradient points at the neighbour, and not at all when it can spare
+    nothing. Every one of these steps is exact: the push ranks below the connectivity row."""
+    qp = ConnectivityQP(4, epsilon=0.3, margin=0.06)
+    ahead = np.array([[-0.27, 0.0]])
+    free = qp.solve(np.zeros(2), 0.5, None, np.array([0.0, 0.5]), ahead, share=0.5)
+    assert free.regime == Regime.EXACT
+    assert free.u[0] == pytest.approx(-GAMMA * (0.31**2 - 0.27**2) / (4 * 0.27), abs=1e-9)
+    spared = qp.solve(np.zeros(2), 0.31, None, np.array([0.5, 0.0]), ahead, share=0.5)
+    assert spared.regime == Regime.EXACT and spared.u[0] == pytest.approx(-0.01, abs=1e-9)
+    held = qp.solve(np.zeros(2), 0.3, None, np.array([0.5, 0.0]), ahead, share=0.5)
+    assert held.regime == Regime.EXACT and held.u[0] == pytest.approx(0.0, abs=1e-9)
+    # The push: 0 at the band's edge, growing inward, saturated at its value at d_min; none outside.
+    push = qp._band_push(np.array([0.05, 0.2, 0.25, 0.27, 0.30999, 0.31, 0.5]))
+    ceiling = GAMMA * (0.31**2 - D_MIN**2) / (4 * D_MIN)
+    np.testing.assert_allclose(push[:3], ceiling)
+    assert ceiling > push[3] > push[4] > 0 and push[4] == pytest.approx(0.0, abs=1e-4)
+    assert np.isneginf(push[5:]).all()
+    assert np.isneginf(ConnectivityQP(4)._band_push(np.array([0.26]))).all()
+
+
+def test_a_held_neighbour_counts_closer_but_never_forces_a_push_out():
+    """A neighbour heard `advance` (m at u_max) ago is taken that much closer: its row is at least as
+    strict as without the advance (hence as METHOD.md's wherever d >= d_min), and never demands a
+    push-out that its measured distance does not; no advance changes nothing, bit for bit."""
+    for margin in (0.0, 0.06):
+        qp = ConnectivityQP(4, margin=margin)
+        distance = np.array([0.24, 0.25, 0.26, 0.3, 0.32, 0.5, 0.9])
+        measured, _ = qp._collision_bounds(distance**2, np.zeros(len(distance)))
+        method, _ = ConnectivityQP(4)._collision_bounds(distance**2, np.zeros(len(distance)))
+        for advance in (0.02, 0.05, 1.0):
+            closer, _ = qp._collision_bounds(distance**2, np.full(len(distance), advance))
+            assert (closer >= measured).all()
+            assert (closer[distance >= D_MIN] >= method[distance >= D_MIN]).all()
+            assert (closer <= np.maximum(measured, 0.0) + 1e-12).all()
+        # 0.3 m, heard 0.1 s ago (0.02 m): the barrier of 0.28 m, not 0.3 m's.
+        closer, _ = qp._collision_bounds(np.array([0.09]), np.array([0.02]))
+        expected, _ = qp._collision_bounds(np.array([0.28**2]), np.zeros(1))
+        assert closer[0] / 0.6 == pytest.approx(min(expected[0] / 0.56, 0.0))
+    rng = np.random.default_rng(5)
+    for _ in range(100):
+        problem = random_instance(rng)
+        plain = ConnectivityQP(8, margin=0.06).solve(**problem)
+        fresh = ConnectivityQP(8, margin=0.06).solve(**problem, advance=np.zeros(len(problem["rel_neighbors"])))
+        np.testing.assert_array_equal(plain.u, fresh.u)
+        assert plain.regime == fresh.regime
+
+
+def test_a_pressed_pair_under_range_noise_is_pushed_back_out_instead_of_ratcheting_in():
+    """Two robots that want to close in, 0.30 m apart in the band of margin 0.06, ranges with 2 cm
+    noise, lambda2 a little above epsilon: a noise draw lets the outer barrier allow a step closer
+    now and then. Held at zero in the band (no push-back) the pair ratcheted in to 0.2727 m and 24
+    of its 600 robot-steps fell back (a neighbour measured inside d_min against the gradient); the
+    push-back keeps it out (4 fallbacks, closest 0.2852 m)."""
+    rng = np.random.default_rng(1)
+    x = np.array([[0.0, 0.0], [0.30, 0.0]])
+    qps = [ConnectivityQP(2, epsilon=0.3, margin=0.06) for _ in x]
+    fallbacks, closest = 0, np.inf
+    for _ in range(300):
+        commands = []
+        for i, j in ((0, 1), (1, 0)):
+            offset = x[i] - x[j]
+            away = offset / np.linalg.norm(offset)
+            measured = away * (np.linalg.norm(offset) + rng.normal(0.0, 0.02))
+            result = qps[i].solve(-0.1 * away, 0.31, None, -0.5 * away, measured[None], share=0.5)
+            fallbacks += result.regime != Regime.EXACT
+            commands.append(result.u)
+        x = x + 0.1 * np.array(commands)
+        closest = min(closest, np.linalg.norm(x[0] - x[1]))
+    assert fallbacks <= 6 and closest >= 0.28
+
+
 def test_squeezed_between_neighbours_the_robot_backs_out_of_the_worst_overlap():
     # Neighbours 0.15 m to the left and 0.17 m to the right, both inside d_min: no command keeps
     # both barriers; the answer moves away from the nearer one, never toward it.

@@ -6,7 +6,8 @@ data and OSQP's warm start. Variables: the robot's velocity u (2,). Rows of the 
     0              connectivity   grad . u >= -(lambda2 - epsilon) * share
     1 .. capacity  more connectivity rows (one per extra eigenvalue, if any), then
                    collision      2 (x_i - x_j) . u >= -gamma (d_ij^2 - d_min^2) / 2, one per neighbor
-                                  (with a margin: see `_collision_bounds`)
+                                  (with a margin, or a neighbour's position of known age: see
+                                  `_collision_bounds`)
     then `sides`   speed polygon  n_k . u <= u_max cos(pi / sides), inscribed in |u| <= u_max
 
 Each connectivity and collision row is scaled to unit length before it reaches OSQP, so every
@@ -44,6 +45,10 @@ The QP always answers with the least-violating command, in this order of priorit
                is never worse than stopping's; stopping would hold it while the neighbours come.
     STOPPED    no answer: the data are not finite; zero velocity, as METHOD.md asks ("the robot
                must not move blindly").
+
+Below all of these ranks the collision margin's push-back (`_collision_bounds`): in every regime but
+stopped the command is moved as far out of the band as the rows above leave room for (then the
+closest to u_des), so it never changes a step's regime.
 
 With `fallback="stop"` an infeasible exact QP gives STOPPED, as in the paper.
 
@@ -137,6 +142,9 @@ class ConnectivityQP:
         d_min: every row is at least as strict as METHOD.md's wherever d >= d_min. A robot held by
         its neighbours then sits in the band, where measurement errors (range noise, stale
         positions, tracking) no longer make its rows demand a push-out against the connectivity row.
+        Inside the band a softer row pushes it back out (the barrier of d_min + margin continued,
+        saturated), ranked below the connectivity row: met as far as lambda2 can spare it, so
+        errors that let a robot a step into the band are undone instead of accumulating.
     """
 
     def __init__(

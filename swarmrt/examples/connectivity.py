@@ -33,9 +33,11 @@ rise only as fast as this robot's speed limit lets it (the connectivity bound ca
 speed polygon can give along the gradient), or at the rate epsilon - lambda2 whatever it can do
 (the paper; swarmrt.control.cbf). neighbor_hold [0.25] (s): a neighbour not heard in this step
 still counts if heard that recently (measure_neighbors); 0 uses only this step's packets.
-collision_margin [0.02] (m): the collision rows hold neighbours d_min + margin apart without pushing
-them back, and push out only from inside d_min (swarmrt.control.cbf); 0 is METHOD.md's row. The
-default is one step of a neighbour's motion at u_max and 10 Hz; add about 2 sigma of range noise.
+collision_margin [0.02] (m): the collision rows hold neighbours d_min + margin apart; inside that band
+they push back only as far as lambda2 can spare it (never against the connectivity row), and push
+out hard only from inside d_min (swarmrt.control.cbf); 0 is METHOD.md's row. The default is one step
+of a neighbour's motion at u_max and 10 Hz; add about 2 sigma of range noise. A held neighbour's
+collision row takes it u_max x its age closer (stricter, never a push-out on that guess alone).
 Heuristic "constant" inflates every distance with the same tau, as in the paper;
 "age" uses each pair's own age (0 for this robot's own measurements) instead.
 Needs positioning (robot.pose): the QP works in the world frame.
