@@ -293,19 +293,21 @@ class ConnectivityQP:
         capped = bool(saturated.any())
         iterations = 0
         possible = not demanding.any() and not (bounds > self.u_max).any()
-        # The QP's optimum is u_des itself whenever u_des is feasible: skip the solver then.
-        if possible and self._satisfied(u_des) and _meets(u_des, push_level, self.tolerance):
+        # The QP's optimum is u_des itself whenever u_des is feasible: skip the solver then (and
+        # when only the band's push-back moves it, the exact geometry below does).
+        desired = possible and self._satisfied(u_des)
+        if desired and _meets(u_des, push_level, self.tolerance):
             return QPResult(u_des.copy(), Regime.EXACT, self._connectivity_active(u_des), 0, saturated=capped)
-        feasible = possible and self._feasible()
+        feasible = desired or (possible and self._feasible())
         limited = False
         if not feasible and self.alpha == "saturated" and not demanding.any():
             feasible, limited = self._cap_at_hard_reach(rows, bounds)
             capped = capped or limited
-        if feasible and not capped:
+        if feasible and not capped and not desired:
             u, iterations = self._solve_exact(u_des)
             if u is not None and _meets(u, push_level, self.tolerance):
                 return QPResult(u, Regime.EXACT, self._connectivity_active(u), iterations)
-        else:
+        elif not desired:
             self._restart()  # as after a failed solve: the next exact problem starts cold, as it always did
         if not feasible and self.fallback == "stop":
             return _stopped(iterations)
