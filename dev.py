@@ -25,7 +25,9 @@ BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
 
 
 def _wanted_stamp() -> str:
-    digest = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
+    # The C speedups are built by the install: a changed source is a reinstall, as a changed pyproject.toml is.
+    sources = [ROOT / "pyproject.toml", *sorted((ROOT / "swarmrt").rglob("*.c"))]
+    digest = hashlib.sha256(b"".join(path.read_bytes() for path in sources)).hexdigest()
     return f"{digest} {sys.version_info.major}.{sys.version_info.minor}"
 
 

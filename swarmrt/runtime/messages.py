@@ -19,6 +19,8 @@ from typing import Any, NamedTuple
 import msgpack
 import numpy as np
 
+from swarmrt.runtime.speedups import put_lane
+
 VERSION = 1
 # Upper bound of a packet's header and message-array prefix (array headers,
 # version, sender, seq, float64 send time); the rest of the budget is messages.
@@ -46,6 +48,15 @@ class SwarmList(NamedTuple):
 class StigPut(NamedTuple):
     vid: int
     key: int | str
+    value: Any
+    timestamp: int
+    writer: int
+    origin_time: float
+
+
+class Entry(NamedTuple):
+    """A stigmergy key's state, as a PUT carries it and a robot stores it. `value` None marks a removed key (a tombstone)."""
+
     value: Any
     timestamp: int
     writer: int
@@ -95,7 +106,20 @@ class PutRun(NamedTuple):
     start: int
     keys: tuple[int | str, ...]
     timestamps: tuple[int, ...]
-    entries: tuple[tuple, ...]
+    entries: tuple[Entry, ...]
+
+
+def put_runs(start: int, vids: tuple[int, ...] | list[int], keys: tuple, timestamps: tuple, entries: tuple) -> tuple[PutRun, ...]:
+    """Consecutive PUTs (at `start` of a packet's messages, given column by column) as runs of one stigmergy each."""
+    if vids.count(vids[0]) == len(vids):  # the usual case: one stigmergy
+        return (PutRun(vids[0], start, keys, timestamps, entries),)
+    runs = []
+    begin = 0
+    for end in range(1, len(vids) + 1):
+        if end == len(vids) or vids[end] != vids[begin]:
+            runs.append(PutRun(vids[begin], start + begin, keys[begin:end], timestamps[begin:end], entries[begin:end]))
+            begin = end
+    return tuple(runs)
 
 
 class Packet(NamedTuple):
@@ -225,13 +249,26 @@ def decode_packet(data: bytes) -> Packet:
         raise MalformedPacket(f"packet version {version!r}, expected {VERSION}")
     if not (_is_int(sender) and _is_int(seq) and _is_number(send_time) and isinstance(messages, tuple)):
         raise MalformedPacket("bad packet header")
+    # The PUT lane at C speed when the speedups are built: it takes exactly the PUTs the
+    # message-by-message path would, and leaves it the rest (and anything it refuses, to name).
+    lane = put_lane(messages, StigPut, Entry) if put_lane is not None else None
+    if lane is None:
+        return Packet(sender, seq, float(send_time), _decode_messages(messages))
+    start, stop, puts, vids, keys, timestamps, entries = lane
+    if stop - start < len(messages):
+        puts = _decode_messages(messages[:start]) + puts + _decode_messages(messages[stop:])
+    return Packet(sender, seq, float(send_time), puts, None, put_runs(start, vids, keys, timestamps, entries))
+
+
+def _decode_messages(raw_messages: tuple) -> tuple[Message, ...]:
+    """Decode and validate messages one by one."""
     decoded = []
     append = decoded.append
-    for raw_message in messages:
+    for raw_message in raw_messages:
         # Most messages are stigmergy PUTs: taken on a short path, the rest by kind.
         if type(raw_message) is tuple and len(raw_message) == 7 and raw_message[0] == _STIG_PUT and type(raw_message[0]) is int:
             if _entry_ok(*raw_message):
                 append(_new_tuple(StigPut, raw_message[1:]))
                 continue
         append(_decode_message(raw_message))
-    return Packet(sender, seq, float(send_time), tuple(decoded))
+    return tuple(decoded)

@@ -20,7 +20,7 @@ from collections.abc import Hashable
 from operator import itemgetter
 from typing import Any
 
-from swarmrt.runtime.messages import HEADER_RESERVE, KIND_OF, Kind, Message, Packet, PutRun, StigPut, encode_packet, packer
+from swarmrt.runtime.messages import HEADER_RESERVE, KIND_OF, Kind, Message, Packet, PutRun, StigPut, encode_packet, packer, put_runs
 
 
 _LANE_OF = {kind: int(lane) for kind, lane in KIND_OF.items()}  # plain ints index the lanes fastest
@@ -119,14 +119,4 @@ def _put_runs(start: int, items: list[tuple[bytes, StigPut, Any]]) -> tuple[PutR
     if not all(entries):  # an entry is a 4-tuple or None: truth is a cheaper test than == None
         return None
     puts = tuple(map(_second, items))
-    vids = list(map(_first, puts))
-    if vids.count(vids[0]) == len(vids):  # the usual case: one stigmergy
-        return (PutRun(vids[0], start, tuple(map(_second, puts)), tuple(map(_fourth, puts)), entries),)
-    runs = []
-    begin = 0
-    for end in range(1, len(puts) + 1):
-        if end == len(puts) or vids[end] != vids[begin]:
-            chunk = puts[begin:end]
-            runs.append(PutRun(vids[begin], start + begin, tuple(map(_second, chunk)), tuple(map(_fourth, chunk)), entries[begin:end]))
-            begin = end
-    return tuple(runs)
+    return put_runs(start, list(map(_first, puts)), tuple(map(_second, puts)), tuple(map(_fourth, puts)), entries)

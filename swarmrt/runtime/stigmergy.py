@@ -17,7 +17,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any, Callable, Iterator, NamedTuple
 
-from swarmrt.runtime.messages import MAX_TIMESTAMP, Message, PutRun, StigPut, StigQuery, freeze
+from swarmrt.runtime import speedups
+from swarmrt.runtime.messages import MAX_TIMESTAMP, Entry, Message, PutRun, StigPut, StigQuery, freeze
 
 _new_tuple = tuple.__new__  # a named tuple from a tuple of exactly its fields
 
@@ -29,16 +30,21 @@ if TYPE_CHECKING:
 QUERY_MEMORY_STEPS = 200
 
 
-class Entry(NamedTuple):
-    """One key's state. `value` None marks a removed key (a tombstone)."""
-
-    value: Any
-    timestamp: int
-    writer: int
-    origin_time: float
-
-
 _ABSENT = Entry(None, -1, -1, 0.0)  # held for a key never heard of, in `receive_run`
+
+
+def _next_change(stored: dict, keys: tuple, timestamps: tuple, entries: tuple, begin: int) -> int:
+    """The first i >= begin whose PUT would change `stored`, else len(keys) (`_speedups.next_change`, in Python)."""
+    for i in range(begin, len(keys)):
+        local = stored.get(keys[i])
+        if local is None:
+            return i
+        if local is not entries[i] and (local[1] < timestamps[i] or (local[1] == timestamps[i] and local[2] != entries[i][2])):
+            return i
+    return len(keys)
+
+
+next_change = speedups.next_change or _next_change
 
 
 class EntryInfo(NamedTuple):
@@ -170,33 +176,32 @@ class VirtualStigmergy:
             self._conflict(key, local, entry or _new_tuple(Entry, message[2:]))
 
     def receive_run(self, run: PutRun, messages: tuple[Message, ...], encoded: tuple[bytes | None, ...]) -> None:
-        """Handle a run of PUTs of this stigmergy from a packet its sender built (`Packet.puts`).
+        """Handle a run of PUTs of this stigmergy (`Packet.puts`).
 
-        The same as `receive_put` on each in order, with less work per copy: a PUT changes
-        nothing where this robot holds a newer timestamp or that very entry (entries are
-        shared along a relay chain), found from the run's keys and entries alone. Handling a
-        PUT changes only its own key (a run holds each key once), unless it is a conflict,
-        whose rules may write other keys: the rest of the run is then handled one by one.
+        The same as `receive_put` on each in order, with less work per copy: `next_change`
+        skips the PUTs that change nothing (this robot holds a newer timestamp, or that very
+        entry: entries are shared along a relay chain in lockstep), from the run's keys and
+        entries alone. Handling a PUT changes only its own key, unless it is a conflict, whose
+        rules may write other keys: the rest of the run is then handled one by one.
         """
         _vid, start, keys, timestamps, entries = run
         stored = self.entries
-        get = stored.get
         send = self._host.send
-        # A plain loop: on Python 3.11 it beats C-level maps over the run at every length.
-        for i, key in enumerate(keys):
-            local = get(key, _ABSENT)
+        i = next_change(stored, keys, timestamps, entries, 0)
+        while i < len(keys):
+            key = keys[i]
+            local = stored.get(key, _ABSENT)
             entry = entries[i]
-            if local is entry or local[1] > timestamps[i]:
-                continue
             if local[1] < timestamps[i]:  # newer (an unknown key is held as _ABSENT, timestamp -1): store and flood on
                 stored[key] = entry
                 self._present += (entry[0] is not None) - (local[0] is not None)
                 send(messages[start + i], (self.vid, key), True, encoded[start + i], entry)
-            elif local[2] != entry[2]:  # the same timestamp from another writer
+            else:  # the same timestamp from another writer
                 self._conflict(key, local, entry)
                 for j in range(i + 1, len(keys)):
                     self.receive_put(messages[start + j], encoded[start + j], entries[j])
                 return
+            i = next_change(stored, keys, timestamps, entries, i + 1)
 
     def receive_query(self, message: StigQuery) -> None:
         remote = Entry._make(message[2:6])

@@ -1,0 +1,161 @@
+"""The optional C speedups of the receive path give exactly what the Python path gives.
+
+`swarmrt.runtime._speedups` is built by the README's install (gcc is one of CI's system
+packages), so these tests fail rather than skip where it is missing: a run without it would
+test only the Python path while the bench figures come from C.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import MappingProxyType
+
+import msgpack
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from swarmrt.runtime import messages, speedups, stigmergy
+from swarmrt.runtime.messages import MAX_TIMESTAMP, VERSION, Entry, Kind, MalformedPacket, StigPut, decode_packet
+
+from test_golden import CASES, GOLDEN, run_digest
+
+
+def test_the_speedups_are_built_by_the_install():
+    assert speedups.BUILT, "swarmrt.runtime._speedups is missing: reinstall with a C compiler (pip install -e .)"
+    assert messages.put_lane is speedups.put_lane and stigmergy.next_change is speedups.next_change
+
+
+# Raw messages as msgpack decodes them: valid PUTs, PUTs one defect away, other kinds, junk.
+wire_ints = st.integers(-(2**63), 2**64 - 1)  # what msgpack carries
+numbers = st.one_of(wire_ints, st.floats(allow_nan=False), st.booleans())
+keys = st.one_of(st.integers(-5, 5), st.sampled_from(["a", "b", "é"]), numbers, st.none(), st.binary(max_size=2))
+values = st.one_of(st.none(), wire_ints, st.text(max_size=3), st.tuples(wire_ints))
+good_puts = st.tuples(
+    st.just(int(Kind.STIG_PUT)),
+    st.integers(0, 3),
+    st.one_of(st.integers(-5, 5), st.sampled_from(["a", "b", "é"])),
+    values,
+    st.one_of(st.integers(0, 20), st.just(MAX_TIMESTAMP)),
+    st.integers(0, 4),
+    st.one_of(st.floats(allow_nan=False), st.integers(-3, 3)),
+)
+
+
+@st.composite
+def bad_puts(draw):
+    put = list(draw(good_puts))
+    field = draw(st.integers(0, 7))
+    if field == 7:
+        put = put[: draw(st.integers(0, 6))] if draw(st.booleans()) else [*put, 0]
+    elif field == 2:
+        put[2] = draw(keys)
+    elif field == 3:
+        put[3] = draw(values)
+    else:
+        put[field] = draw(numbers)
+    return tuple(put)
+
+
+others = st.one_of(
+    st.tuples(st.just(int(Kind.BROADCAST)), st.text(max_size=2), values),
+    st.tuples(st.just(int(Kind.SWARM_JOIN)), st.integers(0, 3)),
+    st.tuples(st.sampled_from([2.0, True, 99]), wire_ints),
+    st.sampled_from([(), 7, "\x02", b"\x02", MappingProxyType({0: 2})]),
+)
+raw_messages = st.lists(st.one_of(good_puts, good_puts, bad_puts(), others), max_size=8).map(tuple)
+
+
+def _python_decode(raw: tuple) -> tuple | str:
+    try:
+        return messages._decode_messages(raw)
+    except MalformedPacket:
+        return "malformed"
+
+
+def _is_put_kind(message) -> bool:
+    return type(message) is tuple and len(message) > 0 and type(message[0]) is int and message[0] == Kind.STIG_PUT
+
+
+def _expected_lane(raw: tuple) -> tuple[int, int] | None:
+    """The rule the C lane follows, in Python: the PUTs are one block, and the Python decoder takes each of them."""
+    kinds = [_is_put_kind(m) for m in raw]
+    if True not in kinds:
+        return None
+    start = stop = kinds.index(True)
+    while stop < len(raw) and kinds[stop]:
+        stop += 1
+    if any(kinds[stop:]) or _python_decode(raw[start:stop]) == "malformed":
+        return None
+    return start, stop
+
+
+@settings(max_examples=600, deadline=None)
+@given(raw_messages)
+def test_the_put_lane_takes_exactly_the_valid_puts_the_python_decoder_takes(raw):
+    lane = speedups.put_lane(raw, StigPut, Entry)
+    expected = _expected_lane(raw)
+    if lane is None or expected is None:
+        assert lane is expected is None
+        return
+    start, stop, puts, vids, lane_keys, timestamps, entries = lane
+    assert (start, stop) == expected
+    assert puts == messages._decode_messages(raw[start:stop])
+    assert all(type(p) is StigPut and type(e) is Entry for p, e in zip(puts, entries))
+    assert entries == tuple(Entry(*p[2:]) for p in puts)
+    assert (vids, lane_keys, timestamps) == (tuple(p.vid for p in puts), tuple(p.key for p in puts), tuple(p.timestamp for p in puts))
+    # Not copies: the very objects msgpack decoded, as the Python decoder's slices hold them.
+    assert all(a is b for p, m in zip(puts, raw[start:stop]) for a, b in zip(p, m[1:]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(raw_messages, st.integers(0, 2**31), st.floats(0, 10))
+def test_a_packet_decodes_the_same_with_and_without_the_speedups(raw, seq, send_time):
+    data = messages.packer.pack([VERSION, 3, seq, send_time, raw])
+    with_c = _decoded(data)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(messages, "put_lane", None)
+        without = _decoded(data)
+    assert with_c[0] == without[0]
+    decoded, runs = with_c
+    if runs is not None:  # the PUT index names exactly the packet's PUTs, in order
+        indexed = [m for run in runs for m in decoded[3][run.start:run.start + len(run.keys)]]
+        assert indexed == [m for m in decoded[3] if type(m) is StigPut]
+        assert [k for run in runs for k in run.keys] == [m.key for m in indexed]
+        assert all(m.vid == run.vid for run in runs for m in decoded[3][run.start:run.start + len(run.keys)])
+
+
+def _decoded(data: bytes):
+    try:
+        packet = decode_packet(data)
+    except MalformedPacket:
+        return ("malformed",), None
+    return packet[:4], packet.puts
+
+
+def test_a_well_formed_packet_takes_the_c_lane():
+    # The speedup must not silently fall back: an out-queue's packet (other lanes around one PUT lane) is indexed.
+    raw = [(int(Kind.BROADCAST), "t", 1), *[(int(Kind.STIG_PUT), 1, k, k, 1, 2, 0.5) for k in range(5)], (int(Kind.SWARM_JOIN), 3)]
+    packet = decode_packet(msgpack.packb([VERSION, 3, 0, 0.0, raw]))
+    assert packet.puts is not None and [(run.vid, run.start, run.keys) for run in packet.puts] == [(1, 1, (0, 1, 2, 3, 4))]
+
+
+entries_dicts = st.dictionaries(st.integers(0, 6), st.builds(Entry, st.none(), st.integers(0, 4), st.integers(0, 2), st.just(0.0)), max_size=6)
+
+
+@settings(max_examples=500, deadline=None)
+@given(entries_dicts, st.lists(st.tuples(st.integers(0, 6), st.integers(0, 4), st.integers(0, 2), st.booleans()), max_size=8), st.integers(0, 9))
+def test_next_change_is_the_python_scan(stored, heard, begin):
+    keys = tuple(h[0] for h in heard)
+    timestamps = tuple(h[1] for h in heard)
+    # Some PUTs carry the very entry stored (shared along a relay chain), others an equal or different copy.
+    entries = tuple(stored[k] if same and k in stored else Entry(None, t, w, 0.0) for k, t, w, same in heard)
+    assert speedups.next_change(stored, keys, timestamps, entries, begin) == stigmergy._next_change(stored, keys, timestamps, entries, begin)
+
+
+@pytest.mark.parametrize("case", ["ideal", "noisy"])
+def test_the_python_path_gives_the_pinned_runs(tmp_path: Path, case: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(messages, "put_lane", None)
+    monkeypatch.setattr(stigmergy, "next_change", stigmergy._next_change)
+    assert case in CASES
+    assert run_digest(tmp_path, case, decode=True) == GOLDEN[case]
