@@ -26,7 +26,7 @@ BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
 
 def _wanted_stamp() -> str:
     # The C speedups are built by the install: a changed source is a reinstall, as a changed pyproject.toml is.
-    sources = [ROOT / "pyproject.toml", *sorted((ROOT / "swarmrt").rglob("*.c"))]
+    sources = [ROOT / "pyproject.toml", ROOT / "setup.py", *sorted((ROOT / "swarmrt").rglob("*.c"))]
     digest = hashlib.sha256(b"".join(path.read_bytes() for path in sources)).hexdigest()
     return f"{digest} {sys.version_info.major}.{sys.version_info.minor}"
 

@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from swarmrt.runtime import messages, speedups, stigmergy
 from swarmrt.runtime.messages import MAX_TIMESTAMP, VERSION, Entry, Kind, MalformedPacket, StigPut, decode_packet
 
-from test_golden import CASES, GOLDEN, run_digest
+from test_golden import GOLDEN, run_digest
 
 
 def test_the_speedups_are_built_by_the_install():
@@ -113,8 +113,7 @@ def test_the_put_lane_takes_exactly_the_valid_puts_the_python_decoder_takes(raw)
 def test_a_packet_decodes_the_same_with_and_without_the_speedups(raw, seq, send_time):
     data = messages.packer.pack([VERSION, 3, seq, send_time, raw])
     with_c = _decoded(data)
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(messages, "put_lane", None)
+    with speedups.python_path():
         without = _decoded(data)
     assert with_c[0] == without[0]
     decoded, runs = with_c
@@ -150,12 +149,12 @@ def test_next_change_is_the_python_scan(stored, heard, begin):
     timestamps = tuple(h[1] for h in heard)
     # Some PUTs carry the very entry stored (shared along a relay chain), others an equal or different copy.
     entries = tuple(stored[k] if same and k in stored else Entry(None, t, w, 0.0) for k, t, w, same in heard)
-    assert speedups.next_change(stored, keys, timestamps, entries, begin) == stigmergy._next_change(stored, keys, timestamps, entries, begin)
+    assert speedups.next_change(stored, keys, timestamps, entries, begin) == stigmergy.next_change_in_python(stored, keys, timestamps, entries, begin)
 
 
 @pytest.mark.parametrize("case", ["ideal", "noisy"])
-def test_the_python_path_gives_the_pinned_runs(tmp_path: Path, case: str, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(messages, "put_lane", None)
-    monkeypatch.setattr(stigmergy, "next_change", stigmergy._next_change)
-    assert case in CASES
-    assert run_digest(tmp_path, case, decode=True) == GOLDEN[case]
+def test_the_python_path_gives_the_pinned_runs(tmp_path: Path, case: str) -> None:
+    with speedups.python_path():
+        assert messages.put_lane is None and stigmergy.next_change is stigmergy.next_change_in_python
+        assert run_digest(tmp_path, case, decode=True) == GOLDEN[case]
+    assert messages.put_lane is speedups.put_lane

@@ -11,20 +11,24 @@ from swarmrt.bundled import SCRIPTS
 from swarmrt.config import validate
 from swarmrt.drivers.lockstep import LockstepSim
 from swarmrt.recorder import Recorder
-from swarmrt.runtime import Script
+from swarmrt.runtime import Script, speedups
 
 RATE = 10.0  # Hz; real time means RATE steps of every robot per second
 BUSY = Path(__file__).with_name("busy_script.py")
 
 
 def robot_steps_per_second(script: Path, robots: int, steps: int, repeats: int, recorded: bool = False, tree: dict | None = None,
-                           decode: bool = False) -> float:
+                           decode: bool = False, python: bool = False) -> float:
     """Median over `repeats` runs of robots * steps / wall time.
 
     `recorded`: as `swarmrt sim --out` without the figures: a Rerun .rrd, then metrics.csv and
     summary.json, all inside the timed span. `decode`: receivers decode every packet from its
-    bytes, as live robots do (`LockstepSim(decode=True)`).
+    bytes, as live robots do (`LockstepSim(decode=True)`). `python`: the runtime's Python path,
+    without its C speedups (`speedups.python_path`).
     """
+    if python:
+        with speedups.python_path():
+            return robot_steps_per_second(script, robots, steps, repeats, recorded, tree, decode)
     config = validate({"run": {"robots": robots, "duration": steps / RATE, "rate": RATE}} | (tree or {}))
     loaded = Script.load(script)
     rates = []
@@ -51,20 +55,29 @@ def run(quick: bool = False) -> list[dict]:
         ("lockstep.gossip", SCRIPTS.path("gossip"), 50, None, False, ""),
         # The default layout (side 0.6 sqrt(N), range 1 m) is a random graph of mean degree ~8.
         ("lockstep.gossip", SCRIPTS.path("gossip"), 200, None, False, ">= 5000 robot-steps/s"),
+        ("lockstep.gossip_python", SCRIPTS.path("gossip"), 200, None, False, ""),
         # What a live robot's runtime does at N = 100 (issue 13's live target): decode what it hears.
         ("lockstep.gossip_decoded", SCRIPTS.path("gossip"), 100, None, False, ""),
+        ("lockstep.gossip_decoded_python", SCRIPTS.path("gossip"), 100, None, False, ""),
         ("lockstep.random_walk", SCRIPTS.path("random_walk"), 1000, None, False, ""),
         # Ten robots that stay in range (1 m arena) and record: rrd + metrics.csv + summary.json.
         ("lockstep.busy_recorded", BUSY, 10, {"world": {"arena": [1.0, 1.0]}}, True, ">= 10000 robot-steps/s"),
     ]
-    rows = []
+    # Which receive path the rows measured; the *_python rows are the Python path in any case.
+    rows = [dict(benchmark="runtime.speedups", n=0, metric="C speedups built", value=float(speedups.BUILT), unit="1 = yes", target="1")]
+    rates = {}
     for name, script, robots, tree, recorded, target in cases:
         n = min(robots, 20) if quick else robots
         steps = 10 if quick else max(30, (10000 if recorded else 3000) // robots)
         rate = robot_steps_per_second(script, n, steps, repeats=1 if quick else 3, recorded=recorded, tree=tree,
-                                      decode=name.endswith("_decoded"))
+                                      decode="_decoded" in name, python=name.endswith("_python"))
+        rates[name, n] = rate
         rate_target = target if "robot-steps" in target else ""
         rows.append(dict(benchmark=name, n=n, metric="robot-steps/s", value=rate, unit="1/s", target=rate_target))
         rows.append(dict(benchmark=name, n=n, metric="real-time factor", value=rate / (n * RATE), unit="x",
                          target="" if rate_target else target))
+        with_c = rates.get((name.removesuffix("_python"), n)) if name.endswith("_python") else None
+        if with_c is not None:
+            rows.append(dict(benchmark=name.removesuffix("_python"), n=n, metric="speedups: C / Python", value=with_c / rate,
+                             unit="x", target=""))
     return rows

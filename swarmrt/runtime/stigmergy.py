@@ -33,7 +33,7 @@ QUERY_MEMORY_STEPS = 200
 _ABSENT = Entry(None, -1, -1, 0.0)  # held for a key never heard of, in `receive_run`
 
 
-def _next_change(stored: dict, keys: tuple, timestamps: tuple, entries: tuple, begin: int) -> int:
+def next_change_in_python(stored: dict, keys: tuple, timestamps: tuple, entries: tuple, begin: int) -> int:
     """The first i >= begin whose PUT would change `stored`, else len(keys) (`_speedups.next_change`, in Python)."""
     for i in range(begin, len(keys)):
         local = stored.get(keys[i])
@@ -44,7 +44,7 @@ def _next_change(stored: dict, keys: tuple, timestamps: tuple, entries: tuple, b
     return len(keys)
 
 
-next_change = speedups.next_change or _next_change
+next_change = speedups.next_change or next_change_in_python
 
 
 class EntryInfo(NamedTuple):
