@@ -193,3 +193,21 @@ def test_sim_and_launch_write_one_summary() -> None:
     live = Launch(SCRIPTS.path("gossip"), config, endpoint="tcp/127.0.0.1:1", status_to=None).summary()  # never run
     assert list(lockstep) == [key for key in live if not key.startswith("live_")]
     assert "packets_in_flight" in live
+
+
+def test_a_run_collects_garbage_less_often_and_restores_the_collector_after(tmp_path: Path) -> None:
+    # Short-lived tuples by the thousand per step: CPython's default threshold (700) made
+    # collections a third of a decoding run. The run raises it; the caller gets its own back.
+    import gc
+
+    from swarmrt.drivers.collector import GEN0_THRESHOLD
+
+    script = make_script(tmp_path, "import gc\n\ndef step(robot):\n    robot.log('gen0', gc.get_threshold()[0])\n")
+    before = gc.get_threshold()
+    gc.set_threshold(123, before[1], before[2])
+    try:
+        sim = run(script, line_config(2))
+        assert {value for _t, _robot, name, value in sim.recorder.rows if name == "gen0"} == {GEN0_THRESHOLD}
+        assert gc.get_threshold() == (123, before[1], before[2])
+    finally:
+        gc.set_threshold(*before)

@@ -39,6 +39,7 @@ from tqdm import tqdm
 
 from swarmrt.config import Config
 from swarmrt.drivers.clocks import RobotClocks
+from swarmrt.drivers.collector import fewer_collections
 from swarmrt.link import LinkModel
 from swarmrt.metrics import SwarmMetrics
 from swarmrt.recorder import Frame, Packets, Recorder, run_summary
@@ -181,7 +182,7 @@ class LockstepSim:
     def run(self, progress: bool = True) -> dict[str, Any]:
         """Step to the end; returns the summary (also what `summary.json` holds)."""
         started = wallclock.perf_counter()
-        with tqdm(total=self.steps_total, unit="step", delay=2.0, disable=not progress, leave=False) as bar:
+        with fewer_collections(), tqdm(total=self.steps_total, unit="step", delay=2.0, disable=not progress, leave=False) as bar:
             try:
                 while not self.done:
                     self.step()

@@ -23,6 +23,7 @@ dies, and its children get SIGTERM if it dies.
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import select
@@ -237,6 +238,9 @@ def main() -> None:
     die_with_launcher()
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # ends _serve, which SIGTERMs the children
     _preload(sys.argv[1], rerun="--rerun" in sys.argv[2:])
+    # Everything imported stays out of the children's collections: they never scan it, and its
+    # pages stay shared with the template instead of being copied when a collection touches them.
+    gc.freeze()
     _serve(sys.stdin, sys.stdout)
 
 

@@ -43,6 +43,7 @@ import zenoh
 
 from swarmrt.config import Config
 from swarmrt.drivers.clocks import RobotClocks
+from swarmrt.drivers.collector import fewer_collections
 from swarmrt.drivers.live import wire
 from swarmrt.drivers.live.process import sleep_until, wait_for_start
 from swarmrt.drivers.live.session import Keys, Tls, open_client
@@ -173,7 +174,8 @@ class RobotProcess:
         token = session.liveliness().declare_token(self.keys.of("alive", self.id))
         start = start or wait_for_start(session, self.keys, stop)
         if start is not None:
-            self._tick(start, stop, tx, log, local)
+            with fewer_collections():
+                self._tick(start, stop, tx, log, local)
         self.runtime.close()
         self.body.command(STOP)
         self._log_failure()
