@@ -40,8 +40,12 @@ def test_deliveries_round_trip_on_the_runs_clock():
     packet = encode_packet(2, 0, 0.0, [])
     [delivery] = wire.decode_deliveries(wire.encode_deliveries([(2, 0.5, -1.0, 100.25, 100.5, packet)]), epoch=100.0)
     assert delivery == (2, 0.5, -1.0, 0.25, 0.5, packet)
-    with pytest.raises(wire.BadPayload):
-        wire.decode_deliveries(wire.encode_deliveries([(2, float("nan"), 0.0, 0.0, 0.0, packet)]), 0.0)
+    # Integer measurements are numbers too; anything else in a row spoils the whole batch.
+    assert wire.decode_deliveries(wire.encode_deliveries([(2, 1, 0, 100, 101, packet)]), epoch=100.0) == [(2, 1.0, 0.0, 0, 1, packet)]
+    for bad in [(2, float("nan"), 0.0, 0.0, 0.0, packet), (2, 0.5, True, 0.0, 0.0, packet), (True, 0.5, 0.0, 0.0, 0.0, packet),
+                (2, 0.5, 0.0, 0.0, float("inf"), packet), (2, 0.5, 0.0, 0.0, 0.0, "text"), (2, 0.5, 0.0, 0.0, packet)]:
+        with pytest.raises(wire.BadPayload):
+            wire.decode_deliveries(wire.encode_deliveries([(2, 0.5, -1.0, 100.25, 100.5, packet), bad]), 0.0)
 
 
 @pytest.mark.parametrize("command", [Wheels(0.1, -0.2), Velocity(0.3, 0.0, "body")])

@@ -30,7 +30,8 @@ def _unpack(data: bytes) -> Any:
 
 
 def _finite(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    kind = type(value)  # msgpack decodes exact types: a bool is not an int here
+    return (kind is float or kind is int) and math.isfinite(value)
 
 
 def packet_header(data: bytes) -> tuple[int, int]:
@@ -67,11 +68,11 @@ def decode_delivery_batch(data: bytes, epoch: float) -> tuple[int, list[Delivery
         raise BadPayload("a delivery batch is [deliveries sent before it, [delivery, ...]]")
     deliveries = []
     for row in batch[1]:
-        if not (isinstance(row, list) and len(row) == 6 and isinstance(row[0], int) and isinstance(row[5], bytes)):
+        if not (type(row) is list and len(row) == 6 and type(row[0]) is int and type(row[5]) is bytes):
             raise BadPayload("a delivery is [sender, distance, azimuth, sent, arrival, packet]")
-        if not all(map(_finite, row[1:5])):
-            raise BadPayload("delivery measurements and times must be finite numbers")
         sender, distance, azimuth, sent, arrival, packet = row
+        if not (_finite(distance) and _finite(azimuth) and _finite(sent) and _finite(arrival)):
+            raise BadPayload("delivery measurements and times must be finite numbers")
         deliveries.append(Delivery(sender, float(distance), float(azimuth), sent - epoch, arrival - epoch, packet))
     return batch[0], deliveries
 
