@@ -95,11 +95,12 @@ KIND_OF: dict[type, Kind] = {
 
 
 class PutRun(NamedTuple):
-    """Consecutive PUTs of one stigmergy in a packet its sender built: messages[start:start + len(keys)].
+    """Consecutive PUTs of one stigmergy in a packet: messages[start:start + len(keys)].
 
-    Each PUT's key, its timestamp, and the entry (value, timestamp, writer, origin_time) the
-    sender holds: one object that every robot storing it shares, so that a receiver tells
-    the copies it already holds in bulk (`RobotRuntime._process`).
+    Each PUT's key, its timestamp, and its entry (value, timestamp, writer, origin_time), so
+    that a receiver tells the copies it already holds in bulk (`RobotRuntime._process`). In
+    a packet its sender built (lockstep) the entry is the one the sender holds: one object
+    that every robot storing it shares. A decoded packet has its own (the C decoder's).
     """
 
     vid: int
@@ -130,7 +131,7 @@ class Packet(NamedTuple):
     # Each message's wire bytes, when the packet was built by its sender rather than decoded
     # (lockstep): a relay then sends those bytes on instead of encoding the message again.
     encoded: tuple[bytes, ...] | None = None
-    # Its PUTs, when built by its sender (then they are consecutive: the out-queue's PUT lane).
+    # Its PUTs, consecutive (the out-queue's PUT lane): when built by its sender, or decoded by the C speedups.
     puts: tuple[PutRun, ...] | None = None
 
 
