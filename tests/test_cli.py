@@ -152,3 +152,5 @@ def test_a_launch_that_missed_many_deadlines_says_why_and_what_helps() -> None:
     behind = {"live_robot_steps": 20000, "live_deadline_misses": 0, "packets_delivered": 1000, "live_deliveries_late": 11}
     assert overload_note(behind, config).startswith("the hub released 11 deliveries over 10 ms late")
     assert overload_note(behind | {"live_deliveries_late": 10}, config) is None  # 1 % of the deliveries: quiet
+    assert "C speedups" not in overload_note(summary, config, speedups_built=True)
+    assert "lacks the runtime's C speedups" in overload_note(summary, config, speedups_built=False)

@@ -17,6 +17,7 @@ from swarmrt.cli_common import add_run_options, config_overrides, file_or_builti
 from swarmrt.config import Config, ConfigError, load_config
 from swarmrt.drivers.live import DEFAULT_ENDPOINT, DEFAULT_SWARM
 from swarmrt.recorder import Sink
+from swarmrt.runtime import speedups
 from swarmrt.viz.cli import add_sink_options
 
 if TYPE_CHECKING:
@@ -320,9 +321,9 @@ def cmd_launch(args: argparse.Namespace) -> int:
 MISSES_NOTED = 0.01
 
 
-def overload_note(summary: dict[str, Any], config: Config) -> str | None:
+def overload_note(summary: dict[str, Any], config: Config, speedups_built: bool = speedups.BUILT) -> str | None:
     """What to say when many robot steps missed their deadline or traffic was lost between processes
-    (the machine ran short of CPU), or None."""
+    (the machine ran short of CPU), or None. `speedups_built`: the runtime's C speedups are built here."""
     steps = summary.get("live_robot_steps", 0)
     packets_lost = summary.get("live_packets_lost", 0) + summary.get("live_packets_unprocessed", 0)
     deliveries_lost = summary.get("live_deliveries_lost", 0)
@@ -340,6 +341,9 @@ def overload_note(summary: dict[str, Any], config: Config) -> str | None:
             f"{config.run.rate:g} Hz, and their timing and radio were not the configured ones. Fewer robots or a lower run.rate help")
     if config.run.clock_phase == "aligned":
         text += '; so does run.clock_phase = "random" (robots that do not all wake at once, as real ones)'
+    if not speedups_built:
+        text += ("; and this install lacks the runtime's C speedups (no C compiler and Python headers when it was installed): "
+                 "robots decode what they hear in Python, and their runtime step costs about 1.6 times as much; reinstall with them")
     return text + " (docs/scale.md)."
 
 
