@@ -16,9 +16,13 @@ def test_quick_bench_writes_a_row_set_per_section(tmp_path: Path, capsys) -> Non
     assert main(["bench", "--quick", "--only", "runtime", "--only", "control", "--only", "physics", "--json", str(out)]) == 0
     rows = json.loads(out.read_text())
     assert rows and all(set(row) == KEYS for row in rows)
-    assert all(isinstance(row["value"], float | int) and row["value"] > 0 for row in rows if row["metric"] != "recording on vs off")
+    measured = [row for row in rows if row["benchmark"] != "machine" and row["metric"] != "recording on vs off"]
+    assert all(isinstance(row["value"], float | int) and row["value"] > 0 for row in measured)
     sections = {row["benchmark"].split(".")[0] for row in rows}
     assert {"lockstep", "control", "physics"} <= sections
+    # What it ran on, and how loaded that was before and after (a loaded machine moves the rates).
+    machine = {row["metric"]: row["value"] for row in rows if row["benchmark"] == "machine"}
+    assert machine["cores"] >= 1 and {"load average (1 min) at start", "load average (1 min) at end"} <= set(machine)
     printed = capsys.readouterr().out
     assert "robot-steps/s" in printed and "real-time factor" in printed
 
