@@ -158,3 +158,23 @@ def test_the_python_path_gives_the_pinned_runs(tmp_path: Path, case: str) -> Non
         assert messages.put_lane is None and stigmergy.next_change is stigmergy.next_change_in_python
         assert run_digest(tmp_path, case, decode=True) == GOLDEN[case]
     assert messages.put_lane is speedups.put_lane
+
+
+def test_the_c_functions_hold_no_reference_they_do_not_hand_back():
+    # A leaked or missing reference count in C shows as a count that moves after results are dropped.
+    import sys
+
+    value, key = object(), "k-" + "x" * 8
+    good = (int(Kind.STIG_PUT), 1, key, value, 3, 2, 0.5)
+    raws = [(good,) * 4, (good, (int(Kind.SWARM_JOIN), 1)), (good, (int(Kind.STIG_PUT), 1, key, value, -1, 2, 0.5)), (good, (), good)]
+    stored = {key: Entry(value, 3, 2, 0.5)}
+    before = sys.getrefcount(value), sys.getrefcount(key)
+    for _ in range(1000):
+        for raw in raws:
+            speedups.put_lane(raw, StigPut, Entry)
+        speedups.next_change(stored, (key, key), (3, 4), (Entry(value, 3, 2, 0.5), stored[key]), 0)
+    assert (sys.getrefcount(value), sys.getrefcount(key)) == before
+    lane = speedups.put_lane(raws[0], StigPut, Entry)
+    assert sys.getrefcount(value) == before[0] + 8  # four PUTs and four entries hold it, nothing else
+    del lane
+    assert sys.getrefcount(value) == before[0]
