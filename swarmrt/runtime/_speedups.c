@@ -123,6 +123,19 @@ fail:
     return NULL;
 }
 
+/* Would a PUT of `timestamp` carrying `entry` change `local`, the entry stored for its key: an older
+ * timestamp there, or the same one from another writer? 1 or 0; -1 with an exception set. */
+static int change_of(PyObject *local, PyObject *timestamp, PyObject *entry)
+{
+    int older = PyObject_RichCompareBool(PyTuple_GET_ITEM(local, 1), timestamp, Py_LT);
+    if (older != 0)
+        return older;
+    int same = PyObject_RichCompareBool(PyTuple_GET_ITEM(local, 1), timestamp, Py_EQ);
+    if (same <= 0)
+        return same;
+    return PyObject_RichCompareBool(PyTuple_GET_ITEM(local, 2), PyTuple_GET_ITEM(entry, 2), Py_NE);
+}
+
 PyDoc_STRVAR(next_change_doc,
 "next_change(stored, keys, timestamps, entries, begin) -> int\n\n"
 "The first i >= begin whose PUT (keys[i], timestamps[i], entries[i]) would change `stored` (a dict of\n"
@@ -164,22 +177,14 @@ static PyObject *next_change(PyObject *module, PyObject *const *args, Py_ssize_t
             PyErr_SetString(PyExc_TypeError, "next_change: entries are (value, timestamp, writer, origin_time) tuples");
             return NULL;
         }
-        /* The timestamps of stored entries and decoded PUTs are ints: compared exactly, as Python does. */
-        int older = PyObject_RichCompareBool(PyTuple_GET_ITEM(local, 1), PyTuple_GET_ITEM(timestamps, i), Py_LT);
-        if (older < 0)
+        /* Held while compared: a comparison may run Python code, which could replace it in `stored`. */
+        Py_INCREF(local);
+        int changes = change_of(local, PyTuple_GET_ITEM(timestamps, i), entry);
+        Py_DECREF(local);
+        if (changes < 0)
             return NULL;
-        if (older)
+        if (changes)
             break;
-        int same = PyObject_RichCompareBool(PyTuple_GET_ITEM(local, 1), PyTuple_GET_ITEM(timestamps, i), Py_EQ);
-        if (same < 0)
-            return NULL;
-        if (same) {
-            int other_writer = PyObject_RichCompareBool(PyTuple_GET_ITEM(local, 2), PyTuple_GET_ITEM(entry, 2), Py_NE);
-            if (other_writer < 0)
-                return NULL;
-            if (other_writer)
-                break;
-        }
     }
     return PyLong_FromSsize_t(i);
 }
@@ -191,7 +196,11 @@ static PyMethodDef methods[] = {
 };
 
 static struct PyModuleDef speedups = {
-    PyModuleDef_HEAD_INIT, "swarmrt.runtime._speedups", "Optional C speedups of the runtime's receive path.", -1, methods,
+    .m_base = PyModuleDef_HEAD_INIT,
+    .m_name = "swarmrt.runtime._speedups",
+    .m_doc = "Optional C speedups of the runtime's receive path.",
+    .m_size = -1,
+    .m_methods = methods,
 };
 
 PyMODINIT_FUNC PyInit__speedups(void)
