@@ -33,10 +33,14 @@ rise only as fast as this robot's speed limit lets it (the connectivity bound ca
 speed polygon can give along the gradient), or at the rate epsilon - lambda2 whatever it can do
 (the paper; swarmrt.control.cbf). neighbor_hold [0.25] (s): a neighbour not heard in this step
 still counts if heard that recently (measure_neighbors); 0 uses only this step's packets.
-collision_margin [0.02] (m): the collision rows hold neighbours d_min + margin apart; inside that band
+collision_margin [0.05] (m): the collision rows hold neighbours d_min + margin apart; inside that band
 they push back only as far as lambda2 can spare it (never against the connectivity row), and push
-out hard only from inside d_min (swarmrt.control.cbf); 0 is METHOD.md's row. The default is one step
-of a neighbour's motion at u_max and 10 Hz; add about 2 sigma of range noise. A held neighbour's
+out hard only from inside d_min (swarmrt.control.cbf); 0 is METHOD.md's row. The default is the
+differential drive's projection distance l: the QP steers the point l ahead of the axle while the
+distances are the bodies' centres, and a robot turning to back off swings its centre around that
+point, into the band but not through it (0.02, one step at u_max, let centres inside d_min, where a
+push-out too small for the motors' speed unit held two robots pressed and relaxed for the rest of
+the run). Add about 2 sigma of range noise. A held neighbour's
 collision row takes it u_max x its age closer (stricter, never a push-out on that guess alone).
 Heuristic "constant" inflates every distance with the same tau, as in the paper;
 "age" uses each pair's own age (0 for this robot's own measurements) instead.
@@ -89,7 +93,7 @@ def init(robot):
         fallback=p.get("fallback", "relax"),
         alpha=p.get("alpha", "saturated"),
         neighbor_hold=p.get("neighbor_hold", 0.25),
-        collision_margin=p.get("collision_margin", 0.02),
+        collision_margin=p.get("collision_margin", 0.05),
     )
     if settings["heuristic"] not in HEURISTICS:
         raise ValueError(f"params.heuristic must be one of {HEURISTICS}, got {settings['heuristic']!r}")
