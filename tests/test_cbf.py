@@ -5,6 +5,7 @@ import pytest
 from scipy.optimize import linprog, minimize
 from scipy.spatial.distance import pdist, squareform
 
+from swarmrt.bodies.diffdrive import DiffDrive
 from swarmrt.control.cbf import REGIME_NAMES, ConnectivityQP, Regime
 from swarmrt.control.connectivity import algebraic_connectivity, edge_weights, fiedler, lambda2_gradients
 
@@ -463,3 +464,44 @@ def test_closed_loop_keeps_the_swarm_connected():
     assert lowest >= epsilon * 0.95
     assert algebraic_connectivity(positions, R) < 0.2, "the swarm must have been pulled to the margin"
     assert pdist(positions).min() >= D_MIN
+
+
+def _sliding_pair(margin: float, steps: int = 400) -> tuple[int, float]:
+    """Two Khepera-like bodies 0.30 m apart, headings 45 degrees off the line between them, each pulled
+    toward the other by its connectivity row (lambda2 just below epsilon) while it wants to slide past
+    (the disconnecting behaviour's tangential u_des). Each QP sees the true centre-to-centre offset;
+    its command drives the point `projection_distance` ahead of the axle (`DiffDrive`, quantized
+    wheels), integrated as arcs. Returns (steps off EXACT, closest centre distance)."""
+    drive = DiffDrive(max_speed=U_MAX)
+    poses = np.array([[0.0, 0.0, np.pi / 4], [0.30, 0.0, -3 * np.pi / 4]])
+    controllers = [ConnectivityQP(2, epsilon=0.3, margin=margin) for _ in poses]
+    fallbacks, closest = 0, np.inf
+    for _ in range(steps):
+        wheels = []
+        for i, controller in enumerate(controllers):
+            offset = poses[i, :2] - poses[1 - i, :2]
+            away = offset / np.linalg.norm(offset)
+            result = controller.solve(0.05 * np.array([-away[1], away[0]]), 0.29, None, -0.5 * away, offset[None], share=0.5)
+            fallbacks += result.regime != Regime.EXACT
+            wheels.append(drive.wheel_speeds(result.u, poses[i, 2]))
+        forward = np.array([(left + right) / 2 for left, right in wheels])
+        turn = np.array([(right - left) / drive.wheel_distance for left, right in wheels])
+        for _ in range(10):  # 10 ms sub-steps of the 0.1 s control period
+            poses[:, 0] += forward * np.cos(poses[:, 2]) * 0.01
+            poses[:, 1] += forward * np.sin(poses[:, 2]) * 0.01
+            poses[:, 2] += turn * 0.01
+            closest = min(closest, float(np.linalg.norm(poses[0, :2] - poses[1, :2])))
+    return fallbacks, closest
+
+
+def test_a_margin_of_the_projection_distance_covers_the_differential_drive_swing():
+    """The QP steers the point l ahead of the axle; the distances are the centres'. A robot whose point
+    slides sideways turns, and its centre then advances along its heading, toward the neighbour the
+    QP held it off (connectivity.py's default collision_margin is l for this reason). With a margin
+    of one step at u_max (0.02 m) the centres come inside d_min, where the push-out fights the
+    connectivity row; with a margin of l they stay outside, and every step is exact."""
+    l = DiffDrive().projection_distance
+    fallbacks, closest = _sliding_pair(margin=0.02)
+    assert closest < D_MIN and fallbacks > 0
+    fallbacks, closest = _sliding_pair(margin=l)
+    assert closest >= D_MIN and fallbacks == 0

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import types
 from collections import Counter
 
 import numpy as np
 import pytest
 
+from swarmrt.bodies.diffdrive import DiffDrive
 from swarmrt.bundled import SCRIPTS
 from swarmrt.config import validate
 from swarmrt.control.cbf import REGIME_NAMES, Regime
@@ -100,6 +102,14 @@ def test_each_robot_logs_its_estimate_and_qp_outcome() -> None:
     _, truth = sim.recorder.series("lambda2")
     _, estimate = sim.recorder.series("lambda2_estimate", robot=0)
     assert estimate[-1] == pytest.approx(truth[-1], abs=0.1)
+
+
+def test_the_default_collision_margin_is_the_projection_distance() -> None:
+    """The margin that test_cbf's sliding pair needs to keep body centres outside d_min."""
+    module = SCRIPT.instantiate(0)
+    module.init(types.SimpleNamespace(params={}))
+    assert module.settings["collision_margin"] == DiffDrive().projection_distance
+    assert module.qp.margin == DiffDrive().projection_distance
 
 
 def test_a_bad_heuristic_name_stops_the_robots_with_a_clear_error() -> None:
