@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
+import swarmrt.viz.processes as processes
 from swarmrt.viz.processes import LOOPBACK, Collector, rerun_environment, serve_web_viewer, stop
 
 def _listening_addresses(port: int) -> set[str]:
@@ -45,3 +48,20 @@ def test_children_run_with_analytics_off(monkeypatch):
     monkeypatch.setenv("FORCE_RERUN_ANALYTICS", "1")
     environment = rerun_environment()
     assert environment["CI"] == "1" and "FORCE_RERUN_ANALYTICS" not in environment
+
+
+def test_a_rerun_process_that_ignores_sigint_is_killed_and_says_so(monkeypatch, capsys):
+    """stop() gives a rerun process _STOP_TIMEOUT to finish its file; killing it after that may lose rows, so it says so."""
+    monkeypatch.setattr(processes, "_STOP_TIMEOUT", 0.5)
+    stubborn = "import signal, sys, time; signal.signal(signal.SIGINT, signal.SIG_IGN); print('ready', flush=True); time.sleep(60)"
+    process = subprocess.Popen([sys.executable, "-c", stubborn], stdout=subprocess.PIPE, text=True)
+    try:
+        assert process.stdout.readline() == "ready\n"  # the handler is in place before the signal comes
+        stop(process)
+        assert process.returncode == -9
+        assert f"rerun (pid {process.pid}) did not exit within 0.5 s of SIGINT and was killed" in capsys.readouterr().err
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+        process.stdout.close()

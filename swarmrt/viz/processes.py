@@ -102,6 +102,9 @@ def stop(process: subprocess.Popen) -> None:
         except subprocess.TimeoutExpired:
             process.kill()
             process.wait()
+            # Never silent: a collector killed here may not have written its last rows.
+            print(f"swarmrt: rerun (pid {process.pid}) did not exit within {_STOP_TIMEOUT:g} s of SIGINT and was killed; "
+                  "a file it was saving may miss its last rows", file=sys.stderr)
 
 
 class Collector:
