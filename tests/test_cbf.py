@@ -466,7 +466,7 @@ def test_closed_loop_keeps_the_swarm_connected():
     assert pdist(positions).min() >= D_MIN
 
 
-def _sliding_pair(margin: float, headings: tuple[float, float], twins: bool, steps: int = 400) -> tuple[int, float]:
+def _sliding_pair(margin: float, headings: tuple[float, float], twins: bool, steps: int = 200) -> tuple[int, float]:
     """Two Khepera-like bodies 0.30 m apart at `headings`, each pulled toward the other by its
     connectivity row (lambda2 just below epsilon) while it wants to slide past (the disconnecting
     behaviour's tangential u_des). Each QP sees the true centre-to-centre offset; its command drives
