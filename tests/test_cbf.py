@@ -466,14 +466,14 @@ def test_closed_loop_keeps_the_swarm_connected():
     assert pdist(positions).min() >= D_MIN
 
 
-def _sliding_pair(margin: float, headings: tuple[float, float], twins: bool, steps: int = 200) -> tuple[int, float]:
-    """Two Khepera-like bodies 0.30 m apart at `headings`, each pulled toward the other by its
-    connectivity row (lambda2 just below epsilon) while it wants to slide past (the disconnecting
-    behaviour's tangential u_des). Each QP sees the true centre-to-centre offset; its command drives
-    the point `projection_distance` ahead of the axle (`DiffDrive`, quantized wheels), integrated as
-    arcs; `twins`: the QP is told the heading. Returns (steps off EXACT, closest centre distance)."""
+def _sliding_pair(margin: float, steps: int = 400) -> tuple[int, float]:
+    """Two Khepera-like bodies 0.30 m apart, headings 45 degrees off the line between them, each pulled
+    toward the other by its connectivity row (lambda2 just below epsilon) while it wants to slide past
+    (the disconnecting behaviour's tangential u_des). Each QP sees the true centre-to-centre offset;
+    its command drives the point `projection_distance` ahead of the axle (`DiffDrive`, quantized
+    wheels), integrated as arcs. Returns (steps off EXACT, closest centre distance)."""
     drive = DiffDrive(max_speed=U_MAX)
-    poses = np.array([[0.0, 0.0, headings[0]], [0.30, 0.0, headings[1]]])
+    poses = np.array([[0.0, 0.0, np.pi / 4], [0.30, 0.0, -3 * np.pi / 4]])
     controllers = [ConnectivityQP(2, epsilon=0.3, margin=margin) for _ in poses]
     fallbacks, closest = 0, np.inf
     for _ in range(steps):
@@ -481,9 +481,7 @@ def _sliding_pair(margin: float, headings: tuple[float, float], twins: bool, ste
         for i, controller in enumerate(controllers):
             offset = poses[i, :2] - poses[1 - i, :2]
             away = offset / np.linalg.norm(offset)
-            heading = np.array([np.cos(poses[i, 2]), np.sin(poses[i, 2])]) if twins else None
-            result = controller.solve(0.05 * np.array([-away[1], away[0]]), 0.29, None, -0.5 * away, offset[None],
-                                      share=0.5, heading=heading)
+            result = controller.solve(0.05 * np.array([-away[1], away[0]]), 0.29, None, -0.5 * away, offset[None], share=0.5)
             fallbacks += result.regime != Regime.EXACT
             wheels.append(drive.wheel_speeds(result.u, poses[i, 2]))
         forward = np.array([(left + right) / 2 for left, right in wheels])
@@ -496,36 +494,14 @@ def _sliding_pair(margin: float, headings: tuple[float, float], twins: bool, ste
     return fallbacks, closest
 
 
-SLIDING = [(np.pi / 4, -3 * np.pi / 4), (0.0, np.pi), (np.pi / 2, -np.pi / 2), (1.0, 2.0), (0.5, 0.5)]
-
-
-def test_the_centres_twin_rows_hold_a_differential_drive_apart():
+def test_a_margin_of_the_projection_distance_covers_the_differential_drive_swing():
     """The QP steers the point l ahead of the axle; the distances are the centres'. A robot whose point
     slides sideways turns, and its centre then advances along its heading, toward the neighbour the
-    point's rows held off: 45 degrees off the line, or face to face, the centres come inside d_min and
-    the push-out fights the connectivity row. Told the heading, each collision row gets a twin for the
-    centre, whose velocity is h (h . u): the centres then keep d_min + margin (to the arcs' second
-    order) from every start, and every step is exact."""
-    for headings in SLIDING[:2]:
-        fallbacks, closest = _sliding_pair(0.02, headings, twins=False)
-        assert closest < D_MIN and fallbacks > 0
-    for headings in SLIDING:
-        fallbacks, closest = _sliding_pair(0.02, headings, twins=True)
-        assert closest >= D_MIN + 0.02 - 1e-3 and fallbacks == 0, headings
-
-
-def test_a_twin_row_never_pushes_the_centre_out_and_none_changes_a_free_step():
-    """Inside d_min the push-out stays the point's (across its heading the centre cannot move this step):
-    a robot facing across its neighbour still gets an exact, pushing command. Far from every
-    neighbour the twins change nothing, bit for bit."""
-    qp = ConnectivityQP(4)
-    inside = np.array([[-0.24, 0.0]])  # the neighbour 0.24 m ahead along +x
-    across = qp.solve(np.zeros(2), 0.5, 0.3, np.zeros(2), inside, share=0.25, heading=np.array([0.0, 1.0]))
-    assert across.regime == Regime.EXACT and across.u[0] < 0
-    far = np.array([[-0.6, 0.1], [0.2, -0.7]])
-    args = (np.array([0.04, 0.03]), 0.5, 0.3, np.array([0.1, 0.2]), far)
-    plain = ConnectivityQP(4).solve(*args, share=0.25)
-    twinned = ConnectivityQP(4).solve(*args, share=0.25, heading=np.array([0.6, 0.8]))
-    assert plain.regime == twinned.regime == Regime.EXACT and np.array_equal(plain.u, twinned.u)
-    with pytest.raises(ValueError, match="heading must have shape"):
-        qp.solve(np.zeros(2), 0.5, 0.3, np.zeros(2), inside, heading=np.zeros(3))
+    QP held it off (connectivity.py's default collision_margin is l for this reason). With a margin
+    of one step at u_max (0.02 m) the centres come inside d_min, where the push-out fights the
+    connectivity row; with a margin of l they stay outside, and every step is exact."""
+    l = DiffDrive().projection_distance
+    fallbacks, closest = _sliding_pair(margin=0.02)
+    assert closest < D_MIN and fallbacks > 0
+    fallbacks, closest = _sliding_pair(margin=l)
+    assert closest >= D_MIN and fallbacks == 0

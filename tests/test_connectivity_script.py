@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import types
 from collections import Counter
 
 import numpy as np
 import pytest
 
+from swarmrt.bodies.diffdrive import DiffDrive
 from swarmrt.bundled import SCRIPTS
 from swarmrt.config import validate
-from swarmrt.control.cbf import REGIME_NAMES, ConnectivityQP, Regime
+from swarmrt.control.cbf import REGIME_NAMES, Regime
 from swarmrt.control.connectivity import algebraic_connectivity
 from swarmrt.control.shared_distances import encode_row, merge_views
 from swarmrt.drivers.lockstep import LockstepSim
@@ -102,34 +104,20 @@ def test_each_robot_logs_its_estimate_and_qp_outcome() -> None:
     assert estimate[-1] == pytest.approx(truth[-1], abs=0.1)
 
 
-@pytest.mark.parametrize(("kind", "drive", "twins"), [("pymunk", "auto", True), ("kinematic", "auto", False),
-                                                  ("kinematic", "differential", True), ("pymunk", "integrator", False)])
-def test_a_differential_drive_tells_its_qp_the_heading(monkeypatch, kind: str, drive: str, twins: bool) -> None:
-    """`drive = "auto"` gives the QP the heading (the centre's twin rows) where the body has wheel
-    encoders (pymunk, a Khepera), not in the kinematic world of single integrators; either can be forced."""
-    headings = []
-    original = ConnectivityQP.solve
-
-    def spy(self, *args, **kwargs):
-        headings.append(kwargs.get("heading"))
-        return original(self, *args, **kwargs)
-
-    monkeypatch.setattr(ConnectivityQP, "solve", spy)
-    tree = {"run": {"robots": 3, "duration": 0.3}, "world": {"kind": kind}, "params": {"drive": drive}}
-    sim = LockstepSim(SCRIPT, validate(tree), Recorder(events_to=None))
-    assert sim.run(progress=False)["script_errors"] == 0
-    assert headings and all((heading is not None) == twins for heading in headings)
-    if twins:
-        assert all(np.linalg.norm(heading) == pytest.approx(1.0) for heading in headings)
+def test_the_default_collision_margin_is_the_projection_distance() -> None:
+    """The margin that test_cbf's sliding pair needs to keep body centres outside d_min."""
+    module = SCRIPT.instantiate(0)
+    module.init(types.SimpleNamespace(params={}))
+    assert module.settings["collision_margin"] == DiffDrive().projection_distance
+    assert module.qp.margin == DiffDrive().projection_distance
 
 
-@pytest.mark.parametrize(("key", "value"), [("heuristic", "sometimes"), ("drive", "tank")])
-def test_a_bad_choice_stops_the_robots_with_a_clear_error(key: str, value: str) -> None:
-    tree = {"run": {"robots": 3, "duration": 0.5}, "params": {key: value}}
+def test_a_bad_heuristic_name_stops_the_robots_with_a_clear_error() -> None:
+    tree = {"run": {"robots": 3, "duration": 0.5}, "params": {"heuristic": "sometimes"}}
     sim = LockstepSim(SCRIPT, validate(tree), Recorder(events_to=None))
     summary = sim.run(progress=False)
     assert summary["failed_robots"] == [0, 1, 2]
-    assert f"params.{key} must be one of" in sim.runtimes[0].failure
+    assert "params.heuristic must be one of" in sim.runtimes[0].failure
 
 
 def coverage_tree(heuristic: str = "constant", duration: float = 15.0) -> dict:

@@ -7,9 +7,7 @@ data and OSQP's warm start. Variables: the robot's velocity u (2,). Rows of the 
     1 .. capacity  more connectivity rows (one per extra eigenvalue, if any), then
                    collision      2 (x_i - x_j) . u >= -gamma (d_ij^2 - d_min^2) / 2, one per neighbor
                                   (with a margin, or a neighbour's position of known age: see
-                                  `_collision_bounds`), then, for a differential drive (`solve`'s
-                                  heading h), each one's twin for the body's centre:
-                                  2 ((x_i - x_j) . h) (h . u) >= min(that bound, 0)
+                                  `_collision_bounds`)
     then `sides`   speed polygon  n_k . u <= u_max cos(pi / sides), inscribed in |u| <= u_max
 
 Each connectivity and collision row is scaled to unit length before it reaches OSQP, so every
@@ -221,7 +219,6 @@ class ConnectivityQP:
         rel_neighbors: np.ndarray,
         share: float | None = None,
         advance: np.ndarray | None = None,
-        heading: np.ndarray | None = None,
     ) -> QPResult:
         """The command closest to `u_des` (2,) under the connectivity, collision and speed rows,
         or the least-violating one when they have no common point (module docstring).
@@ -232,12 +229,6 @@ class ConnectivityQP:
         advance: (k,) how far (m) each neighbour may have come closer since its position was
         measured (u_max times the position's age; None = every position is current), see
         `_collision_bounds`.
-        heading: (2,) unit vector along which the robot's centre moves, for a differential drive
-        steered at a point ahead of its axle (`swarmrt.bodies.diffdrive`): u is that point's
-        velocity, the centre's is h (h . u), and rel_neighbors are centre offsets. Each collision
-        row then gets a twin for the centre, 2 ((x_i - x_j) . h) (h . u) >= min(bound, 0): the centre
-        approaches no faster than the barrier allows (a push-out stays the point's: across its
-        heading the centre cannot move this step). None: the robot is a single integrator.
         Several connectivity rows: lambda2 (m,) and gradient (m, 2), one row per eigenvalue
         (e.g. every eigenvalue close to lambda2, whose eigenvectors the v2 gradient ignores).
         Numerical trouble never raises: it gives regime STOPPED and u = 0.
@@ -258,26 +249,19 @@ class ConnectivityQP:
         advance = np.zeros(len(rel_neighbors)) if advance is None else np.asarray(advance, dtype=float)
         if advance.shape != (len(rel_neighbors),):
             raise ValueError(f"advance must have shape ({len(rel_neighbors)},), one per neighbor, got {advance.shape}")
-        along = None if heading is None else np.asarray(heading, dtype=float)
-        if along is not None and along.shape != (_VARIABLES,):
-            raise ValueError(f"heading must have shape (2,), got {along.shape}")
-        data = (u_des, gradients, rel_neighbors, lambdas, np.array([epsilon, share]), advance, np.zeros(0) if along is None else along)
+        data = (u_des, gradients, rel_neighbors, lambdas, np.array([epsilon, share]), advance)
         if not all(np.isfinite(part).all() for part in data):
             return _stopped()
 
         # Row 0 is the lambda2 row; further connectivity rows share the variable block with the
         # collision rows, so the OSQP pattern stays the same whatever their count.
         self._connectivity_rows = len(lambdas)
-        count = len(lambdas) - 1 + len(rel_neighbors) * (1 if along is None else 2)
+        count = len(lambdas) - 1 + len(rel_neighbors)
         if count > self._capacity:
             self._build(max(count, 2 * self._capacity))
         active = slice(0, 1 + count)
         rows = np.vstack([gradients, 2.0 * rel_neighbors])
         collision, push = self._collision_bounds(np.einsum("ij,ij->i", rel_neighbors, rel_neighbors), advance)
-        if along is not None:  # the centre's twins: hard, never a push-out, no push-back of their own
-            rows = np.vstack([rows, 2.0 * (rel_neighbors @ along)[:, None] * along])
-            collision = np.concatenate([collision, np.minimum(collision, 0.0)])
-            push = np.concatenate([push, np.full(len(rel_neighbors), -np.inf)])
         bounds = np.concatenate([-(lambdas - epsilon) * share, collision])
         # Unit rows make every bound a signed distance in velocity space (m/s): a gradient of 1e-5
         # and a neighbor row of 1 are then equally well conditioned for OSQP, and one tolerance fits all.

@@ -33,16 +33,15 @@ rise only as fast as this robot's speed limit lets it (the connectivity bound ca
 speed polygon can give along the gradient), or at the rate epsilon - lambda2 whatever it can do
 (the paper; swarmrt.control.cbf). neighbor_hold [0.25] (s): a neighbour not heard in this step
 still counts if heard that recently (measure_neighbors); 0 uses only this step's packets.
-collision_margin [0.02] (m): the collision rows hold neighbours d_min + margin apart; inside that band
+collision_margin [0.05] (m): the collision rows hold neighbours d_min + margin apart; inside that band
 they push back only as far as lambda2 can spare it (never against the connectivity row), and push
-out hard only from inside d_min (swarmrt.control.cbf); 0 is METHOD.md's row. The default is one step
-of a neighbour's motion at u_max and 10 Hz; add about 2 sigma of range noise. A held neighbour's
+out hard only from inside d_min (swarmrt.control.cbf); 0 is METHOD.md's row. The default is the
+differential drive's projection distance l: the QP steers the point l ahead of the axle while the
+distances are the bodies' centres, and a robot turning to back off swings its centre around that
+point, into the band but not through it (0.02, one step at u_max, let centres inside d_min, where a
+push-out too small for the motors' speed unit held two robots pressed and relaxed for the rest of
+the run). Add about 2 sigma of range noise. A held neighbour's
 collision row takes it u_max x its age closer (stricter, never a push-out on that guess alone).
-drive ["auto" | "differential" | "integrator"]: a differential drive is steered at its point ahead of the
-axle, so its centre, whose distances the collision rows hold, moves only along its heading: each
-collision row gets a twin for the centre (swarmrt.control.cbf, `heading`), without which a robot
-turning to back off swings its centre into its neighbour. "auto": differential when the body reports
-wheel encoders (the pymunk world, a Khepera), else a single integrator (the kinematic world).
 Heuristic "constant" inflates every distance with the same tau, as in the paper;
 "age" uses each pair's own age (0 for this robot's own measurements) instead.
 Needs positioning (robot.pose): the QP works in the world frame.
@@ -65,7 +64,6 @@ from swarmrt.control.shared_distances import encode_row, merge_views
 ROWS = 1  # stigmergy id of the shared distance rows
 POSITIONS = 2  # stigmergy id of the robots' own positions (coverage only)
 HEURISTICS = ("off", "constant", "age")
-DRIVES = ("auto", "differential", "integrator")
 SPLITS = ("even", "gradient")
 BEHAVIORS = ("disconnect", "coverage", "none")
 
@@ -95,8 +93,7 @@ def init(robot):
         fallback=p.get("fallback", "relax"),
         alpha=p.get("alpha", "saturated"),
         neighbor_hold=p.get("neighbor_hold", 0.25),
-        collision_margin=p.get("collision_margin", 0.02),
-        drive=p.get("drive", "auto"),
+        collision_margin=p.get("collision_margin", 0.05),
     )
     if settings["heuristic"] not in HEURISTICS:
         raise ValueError(f"params.heuristic must be one of {HEURISTICS}, got {settings['heuristic']!r}")
@@ -108,8 +105,6 @@ def init(robot):
         raise ValueError(f"params.fallback must be one of {FALLBACKS}, got {settings['fallback']!r}")
     if settings["alpha"] not in ALPHAS:
         raise ValueError(f"params.alpha must be one of {ALPHAS}, got {settings['alpha']!r}")
-    if settings["drive"] not in DRIVES:
-        raise ValueError(f"params.drive must be one of {DRIVES}, got {settings['drive']!r}")
     if settings["behavior"] == "coverage":
         if "sensing_radius" not in p or "arena" not in p:
             raise ValueError('behavior = "coverage" needs params.sensing_radius (m) and params.arena = [w, h]')
@@ -212,11 +207,7 @@ def step(robot):
 
     swarm_size = settings["N"] or len(ids)
     u_des = desired_velocity(robot, swarm_size, np.array([x, y]), rel, set(neighbor_ids.tolist()))
-    drive = settings["drive"]
-    if drive == "auto":  # a body with wheel encoders is a differential drive steered at its point ahead
-        drive = "differential" if "encoders" in robot.sensors else "integrator"
-    along = np.array([math.cos(heading), math.sin(heading)]) if drive == "differential" else None
-    result = qp.solve(u_des, lambdas, None, gradients, rel, share=share, advance=u_max * ages_heard, heading=along)
+    result = qp.solve(u_des, lambdas, None, gradients, rel, share=share, advance=u_max * ages_heard)
     robot.set_velocity(float(result.u[0]), float(result.u[1]))
     robot.log("lambda2_estimate", float(lambdas[0]))
     robot.log("qp_regime", int(result.regime))
