@@ -343,22 +343,26 @@ class ConnectivityQP:
         which the neighbour may have come closer included), saturated at its value at d_min; it
         ranks below every other row (`solve`), so it never makes a step infeasible and is met
         as far as the connectivity row can spare."""
-        if self.margin == 0.0:
-            hard = -self.gamma * (squared - self.d_min**2) / 2.0
-        else:
-            outer = np.maximum(squared - (self.d_min + self.margin) ** 2, 0.0)
-            inner = np.minimum(squared - self.d_min**2, 0.0)
-            hard = -self.gamma * (outer + inner) / 2.0
+        hard = self._barrier(squared)
         distance = np.sqrt(squared)
         closer = advance > 0
         nearest = np.where(closer, np.maximum(distance - advance, 1e-9), distance)
         push = self._band_push(nearest)
         if closer.any():
-            stricter, _ = self._collision_bounds(nearest**2, np.zeros_like(nearest))
+            stricter = self._barrier(nearest**2)
             scale = 2.0 * np.maximum(distance, 1e-12)  # the unit row's norm: bounds compared in m/s
             capped = np.minimum(stricter / (2.0 * nearest), np.maximum(hard / scale, 0.0)) * scale
             hard = np.where(closer, np.maximum(capped, hard), hard)
         return hard, push
+
+    def _barrier(self, squared: np.ndarray) -> np.ndarray:
+        """The hard rows' bounds for squared distances d^2, each neighbour where it was measured
+        (`_collision_bounds`)."""
+        if self.margin == 0.0:
+            return -self.gamma * (squared - self.d_min**2) / 2.0
+        outer = np.maximum(squared - (self.d_min + self.margin) ** 2, 0.0)
+        inner = np.minimum(squared - self.d_min**2, 0.0)
+        return -self.gamma * (outer + inner) / 2.0
 
     def _band_push(self, distance: np.ndarray) -> np.ndarray:
         """The push-back (m/s away from the neighbour) inside the band d < d_min + margin: -inf elsewhere."""

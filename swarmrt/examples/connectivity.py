@@ -37,11 +37,9 @@ collision_margin [0.05] (m): the collision rows hold neighbours d_min + margin a
 they push back only as far as lambda2 can spare it (never against the connectivity row), and push
 out hard only from inside d_min (swarmrt.control.cbf); 0 is METHOD.md's row. The default is the
 differential drive's projection distance l: the QP steers the point l ahead of the axle while the
-distances are the bodies' centres, and a robot turning to back off swings its centre around that
-point, into the band but not through it (0.02, one step at u_max, let centres inside d_min, where a
-push-out too small for the motors' speed unit held two robots pressed and relaxed for the rest of
-the run). Add about 2 sigma of range noise. A held neighbour's
-collision row takes it u_max x its age closer (stricter, never a push-out on that guess alone).
+distances are the bodies' centres, and a robot that turns swings its centre around that point
+(docs/connectivity.md, "A margin of the projection distance"). Add about 2 sigma of range noise.
+A held neighbour's collision row takes it u_max x its age closer (stricter, never a push-out on that guess alone).
 Heuristic "constant" inflates every distance with the same tau, as in the paper;
 "age" uses each pair's own age (0 for this robot's own measurements) instead.
 Needs positioning (robot.pose): the QP works in the world frame.
