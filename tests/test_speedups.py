@@ -15,7 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarmrt.runtime import messages, speedups, stigmergy
+from swarmrt.runtime import messages, outbox, speedups, stigmergy
 from swarmrt.runtime.messages import MAX_TIMESTAMP, VERSION, Entry, Kind, MalformedPacket, StigPut, decode_packet
 
 from test_golden import GOLDEN, run_digest
@@ -23,7 +23,8 @@ from test_golden import GOLDEN, run_digest
 
 def test_the_speedups_are_built_by_the_install():
     assert speedups.BUILT, "swarmrt.runtime._speedups is missing: reinstall with a C compiler (pip install -e .)"
-    assert messages.put_lane is speedups.put_lane and stigmergy.next_change is speedups.next_change
+    assert messages.put_lane is speedups.put_lane and stigmergy.store_newer is speedups.store_newer
+    assert outbox.queue_relays is speedups.queue_relays and outbox.take_fitting is speedups.take_fitting
 
 
 # Raw messages as msgpack decodes them: valid PUTs, PUTs one defect away, other kinds, junk.
@@ -142,20 +143,84 @@ def test_a_well_formed_packet_takes_the_c_lane():
 entries_dicts = st.dictionaries(st.integers(0, 6), st.builds(Entry, st.none(), st.integers(0, 4), st.integers(0, 2), st.just(0.0)), max_size=6)
 
 
-@settings(max_examples=500, deadline=None)
-@given(entries_dicts, st.lists(st.tuples(st.integers(0, 6), st.integers(0, 4), st.integers(0, 2), st.booleans()), max_size=8), st.integers(0, 9))
-def test_next_change_is_the_python_scan(stored, heard, begin):
+def _heard(stored, heard):
     keys = tuple(h[0] for h in heard)
     timestamps = tuple(h[1] for h in heard)
     # Some PUTs carry the very entry stored (shared along a relay chain), others an equal or different copy.
-    entries = tuple(stored[k] if same and k in stored else Entry(None, t, w, 0.0) for k, t, w, same in heard)
-    assert speedups.next_change(stored, keys, timestamps, entries, begin) == stigmergy.next_change_in_python(stored, keys, timestamps, entries, begin)
+    entries = tuple(stored[k] if same and k in stored else Entry(None if t % 2 else "v", t, w, 0.0) for k, t, w, same in heard)
+    return keys, timestamps, entries
+
+
+heard_puts = st.lists(st.tuples(st.integers(0, 6), st.integers(0, 4), st.integers(0, 2), st.booleans()), max_size=8)
+
+
+@settings(max_examples=500, deadline=None)
+@given(entries_dicts, heard_puts)
+def test_store_newer_is_the_python_scan(stored, heard):
+    keys, timestamps, entries = _heard(stored, heard)
+    in_c, in_python = dict(stored), dict(stored)
+    result = speedups.store_newer(in_c, keys, timestamps, entries)
+    assert result == stigmergy.store_newer_in_python(in_python, keys, timestamps, entries)
+    assert in_c == in_python and all(in_c[k] is in_python[k] for k in in_c)  # the very entries stored
+    stop, _, stored_indices = result
+    assert all(i < stop for i in stored_indices) and stored_indices == sorted(set(stored_indices))
+
+
+def test_store_newer_stops_at_a_conflict_and_counts_present_keys():
+    stored = {"a": Entry("x", 2, 1, 0.0), "b": Entry("y", 1, 1, 0.0)}
+    newer_removal, conflict, after = Entry(None, 3, 1, 0.0), Entry("z", 1, 2, 0.0), Entry("w", 1, 0, 0.0)
+    for store_newer in (speedups.store_newer, stigmergy.store_newer_in_python):
+        held = dict(stored)
+        # "a" removed by a newer PUT (one present key fewer), "c" new (one more), "b" a conflict: stop there.
+        assert store_newer(held, ("a", "c", "b", "d"), (3, 1, 1, 1), (newer_removal, after, conflict, after)) == (2, 0, [0, 1])
+        assert held == {"a": newer_removal, "b": stored["b"], "c": after}
+
+
+relays = st.lists(st.tuples(st.integers(0, 4), st.binary(min_size=1, max_size=12), st.booleans()), max_size=8)
+
+
+@settings(max_examples=500, deadline=None)
+@given(relays, st.lists(st.tuples(st.integers(0, 4), st.sampled_from([int(Kind.STIG_PUT), int(Kind.STIG_QUERY)])), max_size=5),
+       st.integers(1, 10))
+def test_queue_relays_is_the_python_loop(relayed, waiting, max_bytes):
+    """Relays replace what waits under their key in any lane, skip the oversize, and encode what came without bytes."""
+    keys = tuple(key for key, _, _ in relayed)
+    messages = tuple(StigPut(1, key, value, 1, 0, 0.0) for key, value, _ in relayed)
+    encoded = tuple(value if has_bytes else None for _, value, has_bytes in relayed)
+    entries = tuple(Entry(value, 1, 0, 0.0) for _, value, _ in relayed)
+    indices = list(range(len(relayed)))
+
+    def queued():
+        lanes, lane_of = [{} for _ in Kind], {}
+        for key, lane in waiting:
+            lanes[lane][(1, key)] = (b"old", None, None)
+            lane_of[(1, key)] = lane
+        return lanes, lane_of
+
+    results = []
+    for queue_relays in (speedups.queue_relays, outbox.queue_relays_in_python):
+        lanes, lane_of = queued()
+        dropped = queue_relays(lanes, lane_of, int(Kind.STIG_PUT), max_bytes, outbox._pack, 1, keys,
+                               indices, 0, messages, encoded, entries)
+        results.append((dropped, [list(lane.items()) for lane in lanes], lane_of))
+    assert results[0] == results[1]
+@settings(max_examples=500, deadline=None)
+@given(st.lists(st.binary(max_size=6), max_size=8), st.integers(-1, 30))
+def test_take_fitting_is_the_python_loop(sizes, room):
+    """A lane gives its first messages in order while they fit, and keeps the rest in order."""
+    lanes = [{key: (data, ("message", key), None) for key, data in enumerate(sizes)} for _ in range(2)]
+    in_c, in_python = speedups.take_fitting(lanes[0], room), outbox.take_fitting_in_python(lanes[1], room)
+    assert in_c == in_python and list(lanes[0].items()) == list(lanes[1].items())
+    left, taken = in_c
+    assert left == room - sum(len(data) for data, _, _ in taken) and (left >= 0 or not taken)
+    assert [message for _, message, _ in taken] + [message for _, message, _ in lanes[0].values()] == [("message", k) for k in range(len(sizes))]
 
 
 @pytest.mark.parametrize("case", ["ideal", "noisy"])
 def test_the_python_path_gives_the_pinned_runs(tmp_path: Path, case: str) -> None:
     with speedups.python_path():
-        assert messages.put_lane is None and stigmergy.next_change is stigmergy.next_change_in_python
+        assert messages.put_lane is None and stigmergy.store_newer is stigmergy.store_newer_in_python
+        assert outbox.queue_relays is outbox.queue_relays_in_python and outbox.take_fitting is outbox.take_fitting_in_python
         assert run_digest(tmp_path, case, decode=True) == GOLDEN[case]
     assert messages.put_lane is speedups.put_lane
 
@@ -172,7 +237,15 @@ def test_the_c_functions_hold_no_reference_they_do_not_hand_back():
     for _ in range(1000):
         for raw in raws:
             speedups.put_lane(raw, StigPut, Entry)
-        speedups.next_change(stored, (key, key), (3, 4), (Entry(value, 3, 2, 0.5), stored[key]), 0)
+        held = dict(stored)
+        _, _, indices = speedups.store_newer(held, (key, key), (3, 4), (Entry(value, 3, 2, 0.5), Entry(value, 4, 2, 0.5)))
+        lanes, lane_of = [{}, {}, {(1, key): b""}], {(1, key): 2}
+        put = StigPut(1, key, value, 4, 2, 0.5)
+        speedups.queue_relays(lanes, lane_of, 1, 100, outbox._pack, 1, (key, key), indices, 0, (put, put), (None, b"x"), (None, None))
+        speedups.queue_relays(lanes, lane_of, 1, 0, outbox._pack, 1, (key,), [0], 0, (put,), (b"x",), (None,))  # dropped
+        speedups.take_fitting(lanes[1], 3)  # takes one of the two
+        speedups.take_fitting(lanes[1], 100)
+        del held, lanes, lane_of, put
     assert (sys.getrefcount(value), sys.getrefcount(key)) == before
     lane = speedups.put_lane(raws[0], StigPut, Entry)
     assert sys.getrefcount(value) == before[0] + 8  # four PUTs and four entries hold it, nothing else

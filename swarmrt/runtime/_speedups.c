@@ -1,8 +1,8 @@
 /*
- * Optional C speedups of the runtime's receive path (swarmrt.runtime.messages, .stigmergy).
+ * Optional C speedups of the runtime's receive path (swarmrt.runtime.messages, .stigmergy, .outbox).
  *
  * At scale a robot's step is dominated by the stigmergy PUTs it hears, most of them copies of
- * entries it already holds (Buzz floods every PUT on). These two functions do, per PUT, what
+ * entries it already holds (Buzz floods every PUT on), and the relays of the rest, packed again into full packets. These functions do, per PUT, what
  * the Python code does, at C speed; each accepts and returns exactly what its Python
  * counterpart would (tests/test_speedups.py compares them on generated inputs). Without this
  * module the runtime takes the Python path, with the same results.
@@ -123,75 +123,262 @@ fail:
     return NULL;
 }
 
-/* Would a PUT of `timestamp` carrying `entry` change `local`, the entry stored for its key: an older
- * timestamp there, or the same one from another writer? 1 or 0; -1 with an exception set. */
-static int change_of(PyObject *local, PyObject *timestamp, PyObject *entry)
+/* What a PUT of `timestamp` carrying `entry` does to `local`, the entry stored for its key: STORE it
+ * (an older timestamp there), CONFLICT (the same timestamp from another writer) or NOTHING; -1 with an
+ * exception set. */
+enum { NOTHING = 0, STORE = 1, CONFLICT = 2 };
+
+static int effect_on(PyObject *local, PyObject *timestamp, PyObject *entry)
 {
     int older = PyObject_RichCompareBool(PyTuple_GET_ITEM(local, 1), timestamp, Py_LT);
     if (older != 0)
-        return older;
+        return older < 0 ? -1 : STORE;
     int same = PyObject_RichCompareBool(PyTuple_GET_ITEM(local, 1), timestamp, Py_EQ);
     if (same <= 0)
         return same;
-    return PyObject_RichCompareBool(PyTuple_GET_ITEM(local, 2), PyTuple_GET_ITEM(entry, 2), Py_NE);
+    int other = PyObject_RichCompareBool(PyTuple_GET_ITEM(local, 2), PyTuple_GET_ITEM(entry, 2), Py_NE);
+    return other <= 0 ? other : CONFLICT;
 }
 
-PyDoc_STRVAR(next_change_doc,
-"next_change(stored, keys, timestamps, entries, begin) -> int\n\n"
-"The first i >= begin whose PUT (keys[i], timestamps[i], entries[i]) would change `stored` (a dict of\n"
-"key -> Entry): the key is unknown, or its entry is not that very object and holds an older timestamp,\n"
-"or the same timestamp from another writer. len(keys) if none would.");
-
-static PyObject *next_change(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+/* Is `value` a tuple of at least `size` items? */
+static int tuple_of(PyObject *value, Py_ssize_t size)
 {
-    if (nargs != 5 || !PyDict_CheckExact(args[0]) || !PyTuple_CheckExact(args[1]) || !PyTuple_CheckExact(args[2])
-        || !PyTuple_CheckExact(args[3]) || !PyLong_CheckExact(args[4])) {
-        PyErr_SetString(PyExc_TypeError, "next_change(stored: dict, keys: tuple, timestamps: tuple, entries: tuple, begin: int)");
+    return PyTuple_Check(value) && PyTuple_GET_SIZE(value) >= size;
+}
+
+PyDoc_STRVAR(store_newer_doc,
+"store_newer(stored, keys, timestamps, entries) -> (stop, present_change, stored_indices)\n\n"
+"Store into `stored` (a dict of key -> Entry) each entries[i] whose PUT is newer than what\n"
+"`stored` holds for keys[i] (unknown, or an older timestamp; the very entry already held is no change),\n"
+"until the first PUT of the same timestamp from another writer (a conflict): `stop` is its index, else\n"
+"len(keys). `present_change`: how the count of present (not removed) keys changed; `stored_indices`: the\n"
+"i stored, in order.");
+
+static PyObject *store_newer(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 4 || !PyDict_CheckExact(args[0]) || !PyTuple_CheckExact(args[1]) || !PyTuple_CheckExact(args[2])
+        || !PyTuple_CheckExact(args[3])) {
+        PyErr_SetString(PyExc_TypeError, "store_newer(stored: dict, keys: tuple, timestamps: tuple, entries: tuple)");
         return NULL;
     }
     PyObject *stored = args[0], *keys = args[1], *timestamps = args[2], *entries = args[3];
-    Py_ssize_t count = PyTuple_GET_SIZE(keys), i = PyLong_AsSsize_t(args[4]);
-    if (i == -1 && PyErr_Occurred())
-        return NULL;
-    if (i < 0) {
-        PyErr_SetString(PyExc_ValueError, "next_change: begin must be >= 0");
-        return NULL;
-    }
-    if (i > count)
-        i = count;
+    Py_ssize_t count = PyTuple_GET_SIZE(keys), i = 0, present = 0;
     if (PyTuple_GET_SIZE(timestamps) != count || PyTuple_GET_SIZE(entries) != count) {
-        PyErr_SetString(PyExc_ValueError, "next_change: keys, timestamps and entries differ in length");
+        PyErr_SetString(PyExc_ValueError, "store_newer: keys, timestamps and entries differ in length");
         return NULL;
     }
+    PyObject *indices = PyList_New(0);
+    if (indices == NULL)
+        return NULL;
     for (; i < count; i++) {
-        PyObject *local = PyDict_GetItemWithError(stored, PyTuple_GET_ITEM(keys, i)); /* borrowed */
+        PyObject *key = PyTuple_GET_ITEM(keys, i), *entry = PyTuple_GET_ITEM(entries, i);
+        if (!tuple_of(entry, 3)) {
+            PyErr_SetString(PyExc_TypeError, "store_newer: entries are (value, timestamp, writer, origin_time) tuples");
+            goto fail;
+        }
+        PyObject *local = PyDict_GetItemWithError(stored, key); /* borrowed */
+        int effect;
         if (local == NULL) {
             if (PyErr_Occurred())
-                return NULL;
-            break;
-        }
-        PyObject *entry = PyTuple_GET_ITEM(entries, i);
-        if (local == entry)
+                goto fail;
+            effect = STORE;
+        } else if (local == entry) {
             continue;
-        if (!PyTuple_Check(local) || PyTuple_GET_SIZE(local) < 3 || !PyTuple_Check(entry) || PyTuple_GET_SIZE(entry) < 3) {
-            PyErr_SetString(PyExc_TypeError, "next_change: entries are (value, timestamp, writer, origin_time) tuples");
+        } else {
+            if (!tuple_of(local, 3)) {
+                PyErr_SetString(PyExc_TypeError, "store_newer: entries are (value, timestamp, writer, origin_time) tuples");
+                goto fail;
+            }
+            /* Held while compared: a comparison may run Python code, which could replace it in `stored`. */
+            Py_INCREF(local);
+            effect = effect_on(local, PyTuple_GET_ITEM(timestamps, i), entry);
+            if (effect == STORE)
+                present -= PyTuple_GET_ITEM(local, 0) != Py_None;
+            Py_DECREF(local);
+        }
+        if (effect < 0)
+            goto fail;
+        if (effect == CONFLICT)
+            break;
+        if (effect == STORE) {
+            PyObject *index = PyLong_FromSsize_t(i);
+            if (index == NULL || PyDict_SetItem(stored, key, entry) < 0 || PyList_Append(indices, index) < 0) {
+                Py_XDECREF(index);
+                goto fail;
+            }
+            Py_DECREF(index);
+            present += PyTuple_GET_ITEM(entry, 0) != Py_None;
+        }
+    }
+    return Py_BuildValue("(nnN)", i, present, indices);
+fail:
+    Py_DECREF(indices);
+    return NULL;
+}
+
+/* Drop `key` from lanes[lane_number] if it is there (a dict's pop(key, None)); -1 with an exception set. */
+static int discard(PyObject *lanes, PyObject *lane_number, PyObject *key)
+{
+    Py_ssize_t was = PyLong_AsSsize_t(lane_number);
+    if (was == -1 && PyErr_Occurred())
+        return -1;
+    if (was < 0 || was >= PyList_GET_SIZE(lanes) || !PyDict_CheckExact(PyList_GET_ITEM(lanes, was))) {
+        PyErr_SetString(PyExc_ValueError, "queue_relays: lane_of names no lane");
+        return -1;
+    }
+    PyObject *lane = PyList_GET_ITEM(lanes, was);
+    int present = PyDict_Contains(lane, key);
+    return present <= 0 ? present : PyDict_DelItem(lane, key);
+}
+
+PyDoc_STRVAR(queue_relays_doc,
+"queue_relays(lanes, lane_of, lane, max_bytes, pack, vid, keys, indices, start, messages, encoded, entries) -> dropped\n\n"
+"Outbox.push(messages[start + i], (vid, keys[i]), encoded[start + i], entries[i]) into lane number `lane` of\n"
+"`lanes` (an Outbox's lanes and lane_of), for each i of `indices` in order; a message without its bytes\n"
+"(None) is encoded as pack((lane, *message)). Messages over `max_bytes` are not queued: `dropped` counts them.");
+
+static PyObject *queue_relays(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 12 || !PyList_CheckExact(args[0]) || !PyDict_CheckExact(args[1]) || !PyLong_CheckExact(args[2])
+        || !PyLong_CheckExact(args[3]) || !PyCallable_Check(args[4]) || !PyTuple_CheckExact(args[6]) || !PyList_CheckExact(args[7])
+        || !PyLong_CheckExact(args[8]) || !PyTuple_CheckExact(args[9]) || !PyTuple_CheckExact(args[10]) || !PyTuple_CheckExact(args[11])) {
+        PyErr_SetString(PyExc_TypeError, "queue_relays(lanes: list, lane_of: dict, lane: int, max_bytes: int, pack, vid, keys: tuple, "
+                                         "indices: list, start: int, messages: tuple, encoded: tuple, entries: tuple)");
+        return NULL;
+    }
+    PyObject *lanes = args[0], *lane_of = args[1], *lane_number = args[2], *pack = args[4], *vid = args[5];
+    PyObject *keys = args[6], *indices = args[7], *messages = args[9], *encoded = args[10], *entries = args[11];
+    Py_ssize_t lane_index = PyLong_AsSsize_t(lane_number), max_bytes = PyLong_AsSsize_t(args[3]), start = PyLong_AsSsize_t(args[8]);
+    if (PyErr_Occurred())
+        return NULL;
+    if (lane_index < 0 || lane_index >= PyList_GET_SIZE(lanes) || !PyDict_CheckExact(PyList_GET_ITEM(lanes, lane_index)) || start < 0) {
+        PyErr_SetString(PyExc_ValueError, "queue_relays: no such lane, or a negative start");
+        return NULL;
+    }
+    PyObject *lane = PyList_GET_ITEM(lanes, lane_index);
+    Py_ssize_t dropped = 0;
+    for (Py_ssize_t n = 0; n < PyList_GET_SIZE(indices); n++) {
+        Py_ssize_t i = PyLong_AsSsize_t(PyList_GET_ITEM(indices, n));
+        if (i == -1 && PyErr_Occurred())
+            return NULL;
+        if (i < 0 || i >= PyTuple_GET_SIZE(keys) || i >= PyTuple_GET_SIZE(entries) || start + i >= PyTuple_GET_SIZE(messages)
+            || start + i >= PyTuple_GET_SIZE(encoded)) {
+            PyErr_SetString(PyExc_IndexError, "queue_relays: an index past the run");
             return NULL;
         }
-        /* Held while compared: a comparison may run Python code, which could replace it in `stored`. */
-        Py_INCREF(local);
-        int changes = change_of(local, PyTuple_GET_ITEM(timestamps, i), entry);
-        Py_DECREF(local);
-        if (changes < 0)
+        PyObject *message = PyTuple_GET_ITEM(messages, start + i), *bytes = PyTuple_GET_ITEM(encoded, start + i);
+        if (bytes == Py_None) {
+            if (!PyTuple_Check(message)) {
+                PyErr_SetString(PyExc_TypeError, "queue_relays: messages are tuples");
+                return NULL;
+            }
+            Py_ssize_t size = PyTuple_GET_SIZE(message);
+            PyObject *kind_first = PyTuple_New(size + 1);
+            if (kind_first == NULL)
+                return NULL;
+            Py_INCREF(lane_number);
+            PyTuple_SET_ITEM(kind_first, 0, lane_number);
+            for (Py_ssize_t f = 0; f < size; f++) {
+                Py_INCREF(PyTuple_GET_ITEM(message, f));
+                PyTuple_SET_ITEM(kind_first, f + 1, PyTuple_GET_ITEM(message, f));
+            }
+            bytes = PyObject_CallOneArg(pack, kind_first);
+            Py_DECREF(kind_first);
+            if (bytes == NULL)
+                return NULL;
+        } else {
+            Py_INCREF(bytes);
+        }
+        Py_ssize_t length = PyObject_Length(bytes);
+        if (length < 0) {
+            Py_DECREF(bytes);
             return NULL;
-        if (changes)
-            break;
+        }
+        if (length > max_bytes) {
+            Py_DECREF(bytes);
+            dropped++;
+            continue;
+        }
+        PyObject *replaces = PyTuple_Pack(2, vid, PyTuple_GET_ITEM(keys, i));
+        PyObject *queued = replaces == NULL ? NULL : PyTuple_Pack(3, bytes, message, PyTuple_GET_ITEM(entries, i));
+        Py_DECREF(bytes);
+        if (queued == NULL) {
+            Py_XDECREF(replaces);
+            return NULL;
+        }
+        /* The lane the key was last queued in (Outbox.push): a waiting message there is dropped. */
+        PyObject *previous = PyDict_GetItemWithError(lane_of, replaces); /* borrowed */
+        Py_XINCREF(previous);
+        int ok = previous != NULL || !PyErr_Occurred();
+        int moved = ok && (previous == NULL ? 1 : PyObject_RichCompareBool(previous, lane_number, Py_NE));
+        if (moved < 0)
+            ok = moved = 0;
+        if (ok && moved && previous != NULL)
+            ok = discard(lanes, previous, replaces) == 0;
+        Py_XDECREF(previous);
+        if (ok && moved)
+            ok = PyDict_SetItem(lane_of, replaces, lane_number) == 0;
+        if (ok)
+            ok = PyDict_SetItem(lane, replaces, queued) == 0;
+        Py_DECREF(replaces);
+        Py_DECREF(queued);
+        if (!ok)
+            return NULL;
     }
-    return PyLong_FromSsize_t(i);
+    return PyLong_FromSsize_t(dropped);
+}
+
+PyDoc_STRVAR(take_fitting_doc,
+"take_fitting(lane, room) -> (room_left, items)\n\n"
+"Take from `lane` (an Outbox lane: a dict of key -> (bytes, message, entry)) its first items, in order,\n"
+"while their bytes fit in `room`; they are removed from the lane and returned in order, with the room left.");
+
+static PyObject *take_fitting(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 2 || !PyDict_CheckExact(args[0]) || !PyLong_CheckExact(args[1])) {
+        PyErr_SetString(PyExc_TypeError, "take_fitting(lane: dict, room: int)");
+        return NULL;
+    }
+    PyObject *lane = args[0];
+    Py_ssize_t room = PyLong_AsSsize_t(args[1]);
+    if (room == -1 && PyErr_Occurred())
+        return NULL;
+    PyObject *keys = PyList_New(0), *items = PyList_New(0);
+    if (keys == NULL || items == NULL)
+        goto fail;
+    PyObject *key, *item;
+    Py_ssize_t position = 0;
+    while (PyDict_Next(lane, &position, &key, &item)) { /* borrowed; the lane is not changed while walked */
+        if (!PyTuple_Check(item) || PyTuple_GET_SIZE(item) != 3 || !PyBytes_Check(PyTuple_GET_ITEM(item, 0))) {
+            PyErr_SetString(PyExc_TypeError, "take_fitting: lane items are (bytes, message, entry)");
+            goto fail;
+        }
+        Py_ssize_t size = PyBytes_GET_SIZE(PyTuple_GET_ITEM(item, 0));
+        if (size > room)
+            break;
+        room -= size;
+        if (PyList_Append(keys, key) < 0 || PyList_Append(items, item) < 0)
+            goto fail;
+    }
+    if (PyList_GET_SIZE(keys) == PyDict_GET_SIZE(lane))
+        PyDict_Clear(lane);
+    else
+        for (Py_ssize_t i = 0; i < PyList_GET_SIZE(keys); i++)
+            if (PyDict_DelItem(lane, PyList_GET_ITEM(keys, i)) < 0)
+                goto fail;
+    Py_DECREF(keys);
+    return Py_BuildValue("(nN)", room, items);
+fail:
+    Py_XDECREF(keys);
+    Py_XDECREF(items);
+    return NULL;
 }
 
 static PyMethodDef methods[] = {
     {"put_lane", (PyCFunction)(void (*)(void))put_lane, METH_FASTCALL, put_lane_doc},
-    {"next_change", (PyCFunction)(void (*)(void))next_change, METH_FASTCALL, next_change_doc},
+    {"store_newer", (PyCFunction)(void (*)(void))store_newer, METH_FASTCALL, store_newer_doc},
+    {"queue_relays", (PyCFunction)(void (*)(void))queue_relays, METH_FASTCALL, queue_relays_doc},
+    {"take_fitting", (PyCFunction)(void (*)(void))take_fitting, METH_FASTCALL, take_fitting_doc},
     {NULL, NULL, 0, NULL},
 };
 

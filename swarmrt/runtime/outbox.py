@@ -20,6 +20,7 @@ from collections.abc import Hashable
 from operator import itemgetter
 from typing import Any
 
+from swarmrt.runtime import speedups
 from swarmrt.runtime.messages import HEADER_RESERVE, KIND_OF, Kind, Message, Packet, PutRun, StigPut, encode_packet, packer, put_runs
 
 
@@ -30,6 +31,50 @@ _first, _second, _third, _fourth = itemgetter(0), itemgetter(1), itemgetter(2), 
 # Fewer PUTs than this go without a `Packet.puts` index (tests raise it to take the one-by-one
 # path); the check of a run costs less per PUT than one by one at every length.
 RUN_MIN = 1
+
+
+def _enqueue(lanes: list[dict], lane_of: dict, lane: int, replaces: Hashable, item: tuple[bytes, Message, Any]) -> None:
+    """Queue `item` in lane `lane` under key `replaces`, dropping what waits under that key in any lane."""
+    # The lane a key was last queued in; `pack` leaves it behind (it may name a lane the key
+    # has since left), so the entry there is dropped only if still waiting.
+    previous_lane = lane_of.get(replaces)
+    if previous_lane != lane:
+        if previous_lane is not None:
+            lanes[previous_lane].pop(replaces, None)
+        lane_of[replaces] = lane
+    lanes[lane][replaces] = item
+
+
+def queue_relays_in_python(lanes: list[dict], lane_of: dict, lane: int, max_bytes: int, pack: Any, vid: int, keys: tuple,
+                           indices: list[int], start: int, messages: tuple, encoded: tuple, entries: tuple) -> int:
+    """`_speedups.queue_relays` in Python: `Outbox.relay`'s loop, on the outbox's lanes; returns how many were too large."""
+    dropped = 0
+    for i in indices:
+        message, data = messages[start + i], encoded[start + i]
+        if data is None:
+            data = pack((lane, *message))
+        if len(data) > max_bytes:
+            dropped += 1
+            continue
+        _enqueue(lanes, lane_of, lane, (vid, keys[i]), (data, message, entries[i]))
+    return dropped
+
+
+queue_relays = speedups.queue_relays or queue_relays_in_python
+
+
+def take_fitting_in_python(lane: dict, room: int) -> tuple[int, list[tuple[bytes, Message, Any]]]:
+    """`_speedups.take_fitting` in Python: remove and return the lane's first items while their bytes fit in `room`."""
+    taken = []
+    for key, (encoded, _message, _entry) in lane.items():
+        if len(encoded) > room:
+            break
+        room -= len(encoded)
+        taken.append(key)
+    return room, list(map(lane.pop, taken))
+
+
+take_fitting = speedups.take_fitting or take_fitting_in_python
 
 
 class MessageTooLarge(ValueError):
@@ -63,17 +108,18 @@ class Outbox:
                 f"{self.max_message_bytes}-byte message limit of a {self.packet_bytes}-byte packet (link.packet_bytes)"
             )
         if replaces is None:
-            replaces = next(self._serial)
+            self._lanes[lane][next(self._serial)] = (encoded, message, entry)
         else:
-            # The lane a key was last queued in; `pack` leaves it behind (it may name a lane
-            # the key has since left), so the entry there is dropped only if still waiting.
-            previous_lane = self._lane_of.get(replaces)
-            if previous_lane != lane:
-                if previous_lane is not None:
-                    self._lanes[previous_lane].pop(replaces, None)
-                self._lane_of[replaces] = lane
-        self._lanes[lane][replaces] = (encoded, message, entry)
+            _enqueue(self._lanes, self._lane_of, lane, replaces, (encoded, message, entry))
         return len(encoded)
+
+    def relay(self, vid: int, keys: tuple, indices: list[int], start: int, messages: tuple[Message, ...],
+              encoded: tuple[bytes | None, ...], entries: tuple) -> int:
+        """Queue the PUTs of stigmergy `vid` a robot stored from a received run and floods on: for each i of
+        `indices`, push(messages[start + i], (vid, keys[i]), encoded[start + i], entries[i]), in order.
+        Returns how many were over the message limit and not queued (a relay is best effort)."""
+        return queue_relays(self._lanes, self._lane_of, _PUT_LANE, self.max_message_bytes, _pack, vid, keys, indices, start,
+                            messages, encoded, entries)
 
     def __len__(self) -> int:
         return sum(len(lane) for lane in self._lanes)
@@ -87,24 +133,9 @@ class Outbox:
         for lane_number, lane in enumerate(self._lanes):
             if not lane:
                 continue
-            items = list(lane.values())
-            encoded_messages = list(map(_first, items))
-            size = sum(map(len, encoded_messages))
-            if size <= room:  # the whole lane fits (the usual case): taken at C level
-                lane.clear()
-                room -= size
-                chosen += encoded_messages
-                messages += map(_second, items)
-            else:
-                taken = []
-                for key, (encoded, message, _entry) in lane.items():
-                    if len(encoded) > room:
-                        break
-                    room -= len(encoded)
-                    chosen.append(encoded)
-                    messages.append(message)
-                    taken.append(key)
-                items = list(map(lane.pop, taken))
+            room, items = take_fitting(lane, room)
+            chosen += map(_first, items)
+            messages += map(_second, items)
             if lane_number == _PUT_LANE and len(items) >= RUN_MIN:
                 puts = _put_runs(len(messages) - len(items), items)
             if lane:

@@ -158,6 +158,13 @@ class RobotRuntime:
                 raise
             self.stats["messages_dropped_oversize"] += 1
 
+    def relay(self, vid: int, keys: tuple, indices: list[int], start: int, messages: tuple[Message, ...],
+              encoded: tuple[bytes | None, ...], entries: tuple) -> None:
+        """Queue, best effort, the PUTs a stigmergy stored from a received run (`Outbox.relay`)."""
+        dropped = self.outbox.relay(vid, keys, indices, start, messages, encoded, entries)
+        if dropped:  # a counter that never moved stays out of the stats, as with send
+            self.stats["messages_dropped_oversize"] += dropped
+
     def next_query_serial(self) -> int:
         self._query_serial += 1
         return self._query_serial

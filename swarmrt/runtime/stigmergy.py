@@ -30,21 +30,25 @@ if TYPE_CHECKING:
 QUERY_MEMORY_STEPS = 200
 
 
-_ABSENT = Entry(None, -1, -1, 0.0)  # held for a key never heard of, in `receive_run`
+def store_newer_in_python(stored: dict, keys: tuple, timestamps: tuple, entries: tuple) -> tuple[int, int, list[int]]:
+    """`_speedups.store_newer` in Python: store each entries[i] newer than `stored[keys[i]]`, up to the first
+    conflict (same timestamp, another writer); returns (its index or len(keys), the change in the count
+    of present keys, the indices stored)."""
+    present, indices = 0, []
+    for i, key in enumerate(keys):
+        entry, local = entries[i], stored.get(key)
+        if local is entry:  # entries are shared along a relay chain in lockstep
+            continue
+        if local is None or local[1] < timestamps[i]:
+            stored[key] = entry
+            present += (entry[0] is not None) - (local is not None and local[0] is not None)
+            indices.append(i)
+        elif local[1] == timestamps[i] and local[2] != entry[2]:
+            return i, present, indices
+    return len(keys), present, indices
 
 
-def next_change_in_python(stored: dict, keys: tuple, timestamps: tuple, entries: tuple, begin: int) -> int:
-    """The first i >= begin whose PUT would change `stored`, else len(keys) (`_speedups.next_change`, in Python)."""
-    for i in range(begin, len(keys)):
-        local = stored.get(keys[i])
-        if local is None:
-            return i
-        if local is not entries[i] and (local[1] < timestamps[i] or (local[1] == timestamps[i] and local[2] != entries[i][2])):
-            return i
-    return len(keys)
-
-
-next_change = speedups.next_change or next_change_in_python
+store_newer = speedups.store_newer or store_newer_in_python
 
 
 class EntryInfo(NamedTuple):
@@ -178,30 +182,20 @@ class VirtualStigmergy:
     def receive_run(self, run: PutRun, messages: tuple[Message, ...], encoded: tuple[bytes | None, ...]) -> None:
         """Handle a run of PUTs of this stigmergy (`Packet.puts`).
 
-        The same as `receive_put` on each in order, with less work per copy: `next_change`
-        skips the PUTs that change nothing (this robot holds a newer timestamp, or that very
-        entry: entries are shared along a relay chain in lockstep), from the run's keys and
-        entries alone. Handling a PUT changes only its own key, unless it is a conflict, whose
-        rules may write other keys: the rest of the run is then handled one by one.
+        The same as `receive_put` on each in order, in bulk: `store_newer` stores the newer
+        entries from the run's keys and entries alone, and the host relays them, up to the
+        first conflict (same timestamp, another writer). A conflict's rules may write other
+        keys, so from there on the run is handled one by one.
         """
         _vid, start, keys, timestamps, entries = run
-        stored = self.entries
-        send = self._host.send
-        i = next_change(stored, keys, timestamps, entries, 0)
-        while i < len(keys):
-            key = keys[i]
-            local = stored.get(key, _ABSENT)
-            entry = entries[i]
-            if local[1] < timestamps[i]:  # newer (an unknown key is held as _ABSENT, timestamp -1): store and flood on
-                stored[key] = entry
-                self._present += (entry[0] is not None) - (local[0] is not None)
-                send(messages[start + i], (self.vid, key), True, encoded[start + i], entry)
-            else:  # the same timestamp from another writer
-                self._conflict(key, local, entry)
-                for j in range(i + 1, len(keys)):
-                    self.receive_put(messages[start + j], encoded[start + j], entries[j])
-                return
-            i = next_change(stored, keys, timestamps, entries, i + 1)
+        stop, present_change, stored = store_newer(self.entries, keys, timestamps, entries)
+        self._present += present_change
+        if stored:
+            self._host.relay(self.vid, keys, stored, start, messages, encoded, entries)
+        if stop < len(keys):
+            self._conflict(keys[stop], self.entries[keys[stop]], entries[stop])
+            for j in range(stop + 1, len(keys)):
+                self.receive_put(messages[start + j], encoded[start + j], entries[j])
 
     def receive_query(self, message: StigQuery) -> None:
         remote = Entry._make(message[2:6])
