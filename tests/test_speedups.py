@@ -216,6 +216,39 @@ def test_take_fitting_is_the_python_loop(sizes, room):
     assert [message for _, message, _ in taken] + [message for _, message, _ in lanes[0].values()] == [("message", k) for k in range(len(sizes))]
 
 
+class _Host:
+    id, time = 0, 7.25
+
+
+@settings(max_examples=300, deadline=None)
+@given(entries_dicts, st.lists(st.one_of(st.integers(0, 8), st.just("a")), max_size=6), st.floats(-5, 5) | st.integers(-3, 3))
+def test_the_c_entry_reader_is_the_python_method(stored, asked, now):
+    host = _Host()
+    host.time = now
+    read_in_c = stigmergy.VirtualStigmergy(1, host)
+    with speedups.python_path():
+        read_in_python = stigmergy.VirtualStigmergy(1, host)
+    assert type(read_in_c.entry) is speedups.EntryReader and "entry" not in vars(read_in_python)
+    for reader in (read_in_c, read_in_python):
+        reader.entries.update({k: Entry("v" if k % 2 else e.value, *e[1:]) for k, e in stored.items()})
+    answers = [(read_in_c.entry(key), read_in_python.entry(key)) for key in asked]
+    assert all(c == p and type(c) is type(p) for c, p in answers)
+    with pytest.raises(TypeError):
+        read_in_c.entry([1])  # unhashable, as a dict lookup says
+
+
+def test_a_stigmergy_reading_in_c_is_collected_with_its_robot():
+    import gc
+    import weakref
+
+    host = _Host()
+    host.stigmergy = stigmergy.VirtualStigmergy(1, host)  # host -> stigmergy -> its reader -> host
+    gone = weakref.ref(host)
+    del host
+    gc.collect()
+    assert gone() is None
+
+
 @pytest.mark.parametrize("case", ["ideal", "noisy"])
 def test_the_python_path_gives_the_pinned_runs(tmp_path: Path, case: str) -> None:
     with speedups.python_path():
@@ -245,6 +278,9 @@ def test_the_c_functions_hold_no_reference_they_do_not_hand_back():
         speedups.queue_relays(lanes, lane_of, 1, 0, outbox._pack, 1, (key,), [0], 0, (put,), (b"x",), (None,))  # dropped
         speedups.take_fitting(lanes[1], 3)  # takes one of the two
         speedups.take_fitting(lanes[1], 100)
+        reader = speedups.EntryReader({key: Entry(value, 3, 2, 0.5)}, _Host(), stigmergy.EntryInfo)
+        reader(key), reader("other")
+        del reader
         del held, lanes, lane_of, put
     assert (sys.getrefcount(value), sys.getrefcount(key)) == before
     lane = speedups.put_lane(raws[0], StigPut, Entry)

@@ -9,6 +9,7 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <stddef.h> /* offsetof */
 
 /* The stigmergy PUT kind (messages.Kind.STIG_PUT) and the fields of a raw PUT: [kind, vid, key, value, timestamp, writer, origin_time]. */
 #define KIND_STIG_PUT 2
@@ -374,6 +375,125 @@ fail:
     return NULL;
 }
 
+/* -- EntryReader: VirtualStigmergy.entry at C speed ------------------------------------- */
+
+typedef struct {
+    PyObject_HEAD
+    PyObject *entries;     /* the stigmergy's dict of key -> Entry, read at every call */
+    PyObject *host;        /* its robot's runtime: `host.time` is the reader's clock */
+    PyTypeObject *info;    /* EntryInfo, the named tuple returned */
+    vectorcallfunc vectorcall;
+} EntryReader;
+
+static PyObject *time_name; /* "time", interned once */
+
+/* reader(key) -> EntryInfo | None: the entry of `key` with its age, None if unknown or removed. */
+static PyObject *entry_reader_call(PyObject *callable, PyObject *const *args, size_t nargsf, PyObject *kwnames)
+{
+    EntryReader *reader = (EntryReader *)callable;
+    if (PyVectorcall_NARGS(nargsf) != 1 || kwnames != NULL) {
+        PyErr_SetString(PyExc_TypeError, "entry(key) takes exactly one argument");
+        return NULL;
+    }
+    PyObject *entry = PyDict_GetItemWithError(reader->entries, args[0]); /* borrowed */
+    if (entry == NULL) {
+        if (PyErr_Occurred())
+            return NULL;
+        Py_RETURN_NONE;
+    }
+    if (!PyTuple_Check(entry) || PyTuple_GET_SIZE(entry) != 4) {
+        PyErr_SetString(PyExc_TypeError, "entry: entries are (value, timestamp, writer, origin_time) tuples");
+        return NULL;
+    }
+    if (PyTuple_GET_ITEM(entry, 0) == Py_None)
+        Py_RETURN_NONE;
+    Py_INCREF(entry); /* held: reading the clock may run Python code */
+    PyObject *now = PyObject_GetAttr(reader->host, time_name);
+    PyObject *age = now == NULL ? NULL : PyNumber_Subtract(now, PyTuple_GET_ITEM(entry, 3));
+    Py_XDECREF(now);
+    PyObject *info = age == NULL ? NULL : reader->info->tp_alloc(reader->info, 5);
+    if (info == NULL) {
+        Py_XDECREF(age);
+        Py_DECREF(entry);
+        return NULL;
+    }
+    for (Py_ssize_t i = 0; i < 4; i++) {
+        Py_INCREF(PyTuple_GET_ITEM(entry, i));
+        PyTuple_SET_ITEM(info, i, PyTuple_GET_ITEM(entry, i));
+    }
+    PyTuple_SET_ITEM(info, 4, age);
+    Py_DECREF(entry);
+    return info;
+}
+
+static PyObject *entry_reader_new(PyTypeObject *type, PyObject *args, PyObject *kwargs)
+{
+    PyObject *entries, *host, *info;
+    if (kwargs != NULL && PyDict_GET_SIZE(kwargs) != 0) {
+        PyErr_SetString(PyExc_TypeError, "EntryReader(entries, host, info_type) takes no keywords");
+        return NULL;
+    }
+    if (!PyArg_ParseTuple(args, "O!OO!:EntryReader", &PyDict_Type, &entries, &host, &PyType_Type, &info))
+        return NULL;
+    if (!PyType_IsSubtype((PyTypeObject *)info, &PyTuple_Type)) {
+        PyErr_SetString(PyExc_TypeError, "EntryReader: info_type must be a tuple type");
+        return NULL;
+    }
+    EntryReader *reader = (EntryReader *)type->tp_alloc(type, 0);
+    if (reader == NULL)
+        return NULL;
+    Py_INCREF(entries);
+    Py_INCREF(host);
+    Py_INCREF(info);
+    reader->entries = entries;
+    reader->host = host;
+    reader->info = (PyTypeObject *)info;
+    reader->vectorcall = entry_reader_call;
+    return (PyObject *)reader;
+}
+
+static int entry_reader_traverse(EntryReader *reader, visitproc visit, void *arg)
+{
+    Py_VISIT(reader->entries);
+    Py_VISIT(reader->host); /* host -> stigmergy -> this reader -> host: a cycle the collector must see */
+    Py_VISIT(reader->info);
+    return 0;
+}
+
+static int entry_reader_clear(EntryReader *reader)
+{
+    Py_CLEAR(reader->entries);
+    Py_CLEAR(reader->host);
+    Py_CLEAR(reader->info);
+    return 0;
+}
+
+static void entry_reader_dealloc(EntryReader *reader)
+{
+    PyObject_GC_UnTrack(reader);
+    entry_reader_clear(reader);
+    Py_TYPE(reader)->tp_free((PyObject *)reader);
+}
+
+PyDoc_STRVAR(entry_reader_doc,
+"EntryReader(entries, host, info_type)(key) -> info_type | None\n\n"
+"VirtualStigmergy.entry over the dict `entries`: the entry of `key` and its age (host.time minus its\n"
+"origin_time) as an info_type, or None if the key is unknown or removed.");
+
+static PyTypeObject EntryReaderType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "swarmrt.runtime._speedups.EntryReader",
+    .tp_basicsize = sizeof(EntryReader),
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_HAVE_GC | Py_TPFLAGS_HAVE_VECTORCALL,
+    .tp_doc = entry_reader_doc,
+    .tp_new = entry_reader_new,
+    .tp_call = PyVectorcall_Call,
+    .tp_vectorcall_offset = offsetof(EntryReader, vectorcall),
+    .tp_traverse = (traverseproc)entry_reader_traverse,
+    .tp_clear = (inquiry)entry_reader_clear,
+    .tp_dealloc = (destructor)entry_reader_dealloc,
+};
+
 static PyMethodDef methods[] = {
     {"put_lane", (PyCFunction)(void (*)(void))put_lane, METH_FASTCALL, put_lane_doc},
     {"store_newer", (PyCFunction)(void (*)(void))store_newer, METH_FASTCALL, store_newer_doc},
@@ -392,5 +512,17 @@ static struct PyModuleDef speedups = {
 
 PyMODINIT_FUNC PyInit__speedups(void)
 {
-    return PyModule_Create(&speedups);
+    time_name = PyUnicode_InternFromString("time");
+    if (time_name == NULL || PyType_Ready(&EntryReaderType) < 0)
+        return NULL;
+    PyObject *module = PyModule_Create(&speedups);
+    if (module == NULL)
+        return NULL;
+    Py_INCREF(&EntryReaderType);
+    if (PyModule_AddObject(module, "EntryReader", (PyObject *)&EntryReaderType) < 0) {
+        Py_DECREF(&EntryReaderType);
+        Py_DECREF(module);
+        return NULL;
+    }
+    return module;
 }

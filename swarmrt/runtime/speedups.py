@@ -20,17 +20,19 @@ put_lane = _speedups.put_lane if _speedups is not None else None
 store_newer = _speedups.store_newer if _speedups is not None else None
 queue_relays = _speedups.queue_relays if _speedups is not None else None
 take_fitting = _speedups.take_fitting if _speedups is not None else None
+EntryReader = _speedups.EntryReader if _speedups is not None else None
 
 
 @contextmanager
 def python_path() -> Iterator[None]:
-    """Within it the runtime takes its Python path even where the speedups are built (to compare the two)."""
+    """Within it the runtime takes its Python path even where the speedups are built (to compare the two);
+    stigmergies made within it read entries in Python too."""
     from swarmrt.runtime import messages, outbox, stigmergy  # they import this module: only at call time
 
-    saved = messages.put_lane, stigmergy.store_newer, outbox.queue_relays, outbox.take_fitting
-    messages.put_lane, stigmergy.store_newer = None, stigmergy.store_newer_in_python
+    saved = messages.put_lane, stigmergy.store_newer, stigmergy.EntryReader, outbox.queue_relays, outbox.take_fitting
+    messages.put_lane, stigmergy.store_newer, stigmergy.EntryReader = None, stigmergy.store_newer_in_python, None
     outbox.queue_relays, outbox.take_fitting = outbox.queue_relays_in_python, outbox.take_fitting_in_python
     try:
         yield
     finally:
-        messages.put_lane, stigmergy.store_newer, outbox.queue_relays, outbox.take_fitting = saved
+        messages.put_lane, stigmergy.store_newer, stigmergy.EntryReader, outbox.queue_relays, outbox.take_fitting = saved

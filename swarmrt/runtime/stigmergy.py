@@ -49,6 +49,7 @@ def store_newer_in_python(stored: dict, keys: tuple, timestamps: tuple, entries:
 
 
 store_newer = speedups.store_newer or store_newer_in_python
+EntryReader = speedups.EntryReader  # `entry` at C speed, or None
 
 
 class EntryInfo(NamedTuple):
@@ -97,6 +98,8 @@ class VirtualStigmergy:
         self._on_conflict: ConflictRule = default_conflict_winner
         self._on_conflict_lost: Callable[[int | str, Entry], None] | None = None
         self._forwarded_queries: dict[tuple[int, int], int] = {}
+        if EntryReader is not None:  # scripts read entries in loops (every key, every step): the method, in C
+            self.entry = EntryReader(self.entries, host, EntryInfo)
 
     # -- the script's API ---------------------------------------------------
 
