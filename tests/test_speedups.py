@@ -25,6 +25,7 @@ def test_the_speedups_are_built_by_the_install():
     assert speedups.BUILT, "swarmrt.runtime._speedups is missing: reinstall with a C compiler (pip install -e .)"
     assert messages.put_lane is speedups.put_lane and stigmergy.store_newer is speedups.store_newer
     assert outbox.queue_relays is speedups.queue_relays and outbox.take_fitting is speedups.take_fitting
+    assert outbox.put_columns is speedups.put_columns
 
 
 # Raw messages as msgpack decodes them: valid PUTs, PUTs one defect away, other kinds, junk.
@@ -216,6 +217,16 @@ def test_take_fitting_is_the_python_loop(sizes, room):
     assert [message for _, message, _ in taken] + [message for _, message, _ in lanes[0].values()] == [("message", k) for k in range(len(sizes))]
 
 
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 2), st.integers(-3, 3), st.integers(0, 9), st.booleans()), max_size=8))
+def test_put_columns_are_the_python_columns(puts):
+    items = [(b"x", StigPut(vid, key, "v", stamp, 1, 0.0), Entry("v", stamp, 1, 0.0) if known else None)
+             for vid, key, stamp, known in puts]
+    in_c, in_python = speedups.put_columns(items), outbox.put_columns_in_python(items)
+    assert in_c == in_python
+    assert (in_c is None) == (not all(known for *_, known in puts))
+
+
 class _Host:
     id, time = 0, 7.25
 
@@ -254,6 +265,7 @@ def test_the_python_path_gives_the_pinned_runs(tmp_path: Path, case: str) -> Non
     with speedups.python_path():
         assert messages.put_lane is None and stigmergy.store_newer is stigmergy.store_newer_in_python
         assert outbox.queue_relays is outbox.queue_relays_in_python and outbox.take_fitting is outbox.take_fitting_in_python
+        assert outbox.put_columns is outbox.put_columns_in_python
         assert run_digest(tmp_path, case, decode=True) == GOLDEN[case]
     assert messages.put_lane is speedups.put_lane
 
@@ -278,6 +290,7 @@ def test_the_c_functions_hold_no_reference_they_do_not_hand_back():
         speedups.queue_relays(lanes, lane_of, 1, 0, outbox._pack, 1, (key,), [0], 0, (put,), (b"x",), (None,))  # dropped
         speedups.take_fitting(lanes[1], 3)  # takes one of the two
         speedups.take_fitting(lanes[1], 100)
+        speedups.put_columns([(b"x", put, Entry(value, 4, 2, 0.5))]), speedups.put_columns([(b"x", put, None)])
         reader = speedups.EntryReader({key: Entry(value, 3, 2, 0.5)}, _Host(), stigmergy.EntryInfo)
         reader(key), reader("other")
         del reader

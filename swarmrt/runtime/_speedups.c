@@ -375,6 +375,48 @@ fail:
     return NULL;
 }
 
+PyDoc_STRVAR(put_columns_doc,
+"put_columns(items) -> (vids, keys, timestamps, entries) | None\n\n"
+"The columns of queued PUTs `items` (a list of (bytes, StigPut, entry)): each PUT's stigmergy id, key and\n"
+"timestamp, and its entry; None if an entry is None (not known).");
+
+static PyObject *put_columns(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 1 || !PyList_CheckExact(args[0])) {
+        PyErr_SetString(PyExc_TypeError, "put_columns(items: list)");
+        return NULL;
+    }
+    PyObject *items = args[0];
+    Py_ssize_t count = PyList_GET_SIZE(items);
+    for (Py_ssize_t i = 0; i < count; i++) {
+        PyObject *item = PyList_GET_ITEM(items, i);
+        if (!PyTuple_Check(item) || PyTuple_GET_SIZE(item) != 3 || !PyTuple_Check(PyTuple_GET_ITEM(item, 1))
+            || PyTuple_GET_SIZE(PyTuple_GET_ITEM(item, 1)) < 4) {
+            PyErr_SetString(PyExc_TypeError, "put_columns: items are (bytes, StigPut, entry)");
+            return NULL;
+        }
+        if (PyTuple_GET_ITEM(item, 2) == Py_None)
+            Py_RETURN_NONE;
+    }
+    PyObject *columns[4] = {PyTuple_New(count), PyTuple_New(count), PyTuple_New(count), PyTuple_New(count)};
+    for (int c = 0; c < 4; c++)
+        if (columns[c] == NULL) {
+            for (int d = 0; d < 4; d++)
+                Py_XDECREF(columns[d]);
+            return NULL;
+        }
+    for (Py_ssize_t i = 0; i < count; i++) {
+        PyObject *item = PyList_GET_ITEM(items, i), *put = PyTuple_GET_ITEM(item, 1);
+        /* A StigPut is (vid, key, value, timestamp, writer, origin_time). */
+        PyObject *fields[4] = {PyTuple_GET_ITEM(put, 0), PyTuple_GET_ITEM(put, 1), PyTuple_GET_ITEM(put, 3), PyTuple_GET_ITEM(item, 2)};
+        for (int c = 0; c < 4; c++) {
+            Py_INCREF(fields[c]);
+            PyTuple_SET_ITEM(columns[c], i, fields[c]);
+        }
+    }
+    return Py_BuildValue("(NNNN)", columns[0], columns[1], columns[2], columns[3]);
+}
+
 /* -- EntryReader: VirtualStigmergy.entry at C speed ------------------------------------- */
 
 typedef struct {
@@ -499,6 +541,7 @@ static PyMethodDef methods[] = {
     {"store_newer", (PyCFunction)(void (*)(void))store_newer, METH_FASTCALL, store_newer_doc},
     {"queue_relays", (PyCFunction)(void (*)(void))queue_relays, METH_FASTCALL, queue_relays_doc},
     {"take_fitting", (PyCFunction)(void (*)(void))take_fitting, METH_FASTCALL, take_fitting_doc},
+    {"put_columns", (PyCFunction)(void (*)(void))put_columns, METH_FASTCALL, put_columns_doc},
     {NULL, NULL, 0, NULL},
 };
 

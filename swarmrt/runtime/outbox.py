@@ -144,10 +144,19 @@ class Outbox:
         return encode_packet(sender, seq, send_time, chosen)
 
 
-def _put_runs(start: int, items: list[tuple[bytes, StigPut, Any]]) -> tuple[PutRun, ...] | None:
-    """The PUTs `items` (taken into a packet at `start`) as runs of one stigmergy each; None if an entry is unknown."""
+def put_columns_in_python(items: list[tuple[bytes, StigPut, Any]]) -> tuple[tuple, tuple, tuple, tuple] | None:
+    """`_speedups.put_columns` in Python: the PUTs' stigmergy ids, keys, timestamps and entries; None if an entry is unknown."""
     entries = tuple(map(_third, items))
     if not all(entries):  # an entry is a 4-tuple or None: truth is a cheaper test than == None
         return None
     puts = tuple(map(_second, items))
-    return put_runs(start, list(map(_first, puts)), tuple(map(_second, puts)), tuple(map(_fourth, puts)), entries)
+    return tuple(map(_first, puts)), tuple(map(_second, puts)), tuple(map(_fourth, puts)), entries
+
+
+put_columns = speedups.put_columns or put_columns_in_python
+
+
+def _put_runs(start: int, items: list[tuple[bytes, StigPut, Any]]) -> tuple[PutRun, ...] | None:
+    """The PUTs `items` (taken into a packet at `start`) as runs of one stigmergy each; None if an entry is unknown."""
+    columns = put_columns(items)
+    return None if columns is None else put_runs(start, *columns)

@@ -20,6 +20,7 @@ put_lane = _speedups.put_lane if _speedups is not None else None
 store_newer = _speedups.store_newer if _speedups is not None else None
 queue_relays = _speedups.queue_relays if _speedups is not None else None
 take_fitting = _speedups.take_fitting if _speedups is not None else None
+put_columns = _speedups.put_columns if _speedups is not None else None
 EntryReader = _speedups.EntryReader if _speedups is not None else None
 
 
@@ -29,10 +30,12 @@ def python_path() -> Iterator[None]:
     stigmergies made within it read entries in Python too."""
     from swarmrt.runtime import messages, outbox, stigmergy  # they import this module: only at call time
 
-    saved = messages.put_lane, stigmergy.store_newer, stigmergy.EntryReader, outbox.queue_relays, outbox.take_fitting
+    saved = messages.put_lane, stigmergy.store_newer, stigmergy.EntryReader, outbox.queue_relays, outbox.take_fitting, outbox.put_columns
     messages.put_lane, stigmergy.store_newer, stigmergy.EntryReader = None, stigmergy.store_newer_in_python, None
     outbox.queue_relays, outbox.take_fitting = outbox.queue_relays_in_python, outbox.take_fitting_in_python
+    outbox.put_columns = outbox.put_columns_in_python
     try:
         yield
     finally:
-        messages.put_lane, stigmergy.store_newer, stigmergy.EntryReader, outbox.queue_relays, outbox.take_fitting = saved
+        (messages.put_lane, stigmergy.store_newer, stigmergy.EntryReader, outbox.queue_relays, outbox.take_fitting,
+         outbox.put_columns) = saved
