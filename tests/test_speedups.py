@@ -28,6 +28,15 @@ def test_the_speedups_are_built_by_the_install():
     assert outbox.put_columns is speedups.put_columns
 
 
+def test_the_python_path_switches_every_speedup():
+    from swarmrt.runtime import _speedups
+
+    in_c = {name for name in dir(_speedups) if not name.startswith("_")}
+    assert in_c == {name for _, name, _ in speedups._python_twins()}
+    for module, name, _ in speedups._python_twins():
+        assert getattr(module, name) is getattr(_speedups, name)  # bound to the C where it is built
+
+
 # Raw messages as msgpack decodes them: valid PUTs, PUTs one defect away, other kinds, junk.
 wire_ints = st.integers(-(2**63), 2**64 - 1)  # what msgpack carries
 numbers = st.one_of(wire_ints, st.floats(allow_nan=False), st.booleans())

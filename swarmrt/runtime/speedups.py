@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
+from types import ModuleType
+from typing import Any
 
 try:
     from swarmrt.runtime import _speedups
@@ -24,18 +26,30 @@ put_columns = _speedups.put_columns if _speedups is not None else None
 EntryReader = _speedups.EntryReader if _speedups is not None else None
 
 
+def _python_twins() -> list[tuple[ModuleType, str, Any]]:
+    """(module, name, its Python path) of every name the runtime binds to a C speedup at import."""
+    from swarmrt.runtime import messages, outbox, stigmergy  # they import this module: only at call time
+
+    return [
+        (messages, "put_lane", None),  # None: the decoder's message-by-message path
+        (stigmergy, "store_newer", stigmergy.store_newer_in_python),
+        (stigmergy, "EntryReader", None),  # None: stigmergies keep their `entry` method
+        (outbox, "queue_relays", outbox.queue_relays_in_python),
+        (outbox, "take_fitting", outbox.take_fitting_in_python),
+        (outbox, "put_columns", outbox.put_columns_in_python),
+    ]
+
+
 @contextmanager
 def python_path() -> Iterator[None]:
     """Within it the runtime takes its Python path even where the speedups are built (to compare the two);
     stigmergies made within it read entries in Python too."""
-    from swarmrt.runtime import messages, outbox, stigmergy  # they import this module: only at call time
-
-    saved = messages.put_lane, stigmergy.store_newer, stigmergy.EntryReader, outbox.queue_relays, outbox.take_fitting, outbox.put_columns
-    messages.put_lane, stigmergy.store_newer, stigmergy.EntryReader = None, stigmergy.store_newer_in_python, None
-    outbox.queue_relays, outbox.take_fitting = outbox.queue_relays_in_python, outbox.take_fitting_in_python
-    outbox.put_columns = outbox.put_columns_in_python
+    twins = _python_twins()
+    saved = [getattr(module, name) for module, name, _ in twins]
+    for module, name, python in twins:
+        setattr(module, name, python)
     try:
         yield
     finally:
-        (messages.put_lane, stigmergy.store_newer, stigmergy.EntryReader, outbox.queue_relays, outbox.take_fitting,
-         outbox.put_columns) = saved
+        for (module, name, _), value in zip(twins, saved):
+            setattr(module, name, value)
