@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from swarmrt.bundled import RUN_CONFIGS, SCRIPTS
-from swarmrt.cli_common import add_run_options, config_overrides, file_or_builtin, print_summary, run_handler
+from swarmrt.cli_common import add_run_options, config_overrides, file_or_builtin, positive_int, print_summary, run_handler
 from swarmrt.config import ConfigError, load_config
 from swarmrt.runtime import Script
 
@@ -21,13 +21,18 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     config = load_config(args.config, config_overrides(args))
     script = Script.load(args.script)
+    if args.workers > config.run.robots:
+        raise ConfigError(f"--workers: {args.workers} workers for {config.run.robots} robots; at most one per robot")
     sinks = sinks_from_args(args, recording_name=Path(args.script).stem, config=config)
-    sim = LockstepSim(script, config, Recorder(sinks=sinks))
+    sim = LockstepSim(script, config, Recorder(sinks=sinks), workers=args.workers)
     try:
         summary = sim.run(progress=sys.stderr.isatty())
     finally:
-        if args.out is not None:
-            sim.recorder.write(args.out, sim.summary())
+        try:
+            if args.out is not None:  # what was recorded, even after an error or Ctrl-C
+                sim.recorder.write(args.out, sim.summary())
+        finally:
+            sim.close()
     print(f"swarmrt sim {args.script}: {summary['robots']} robots, {summary['sim_time']:.1f} s simulated")
     print_summary(summary)
     if args.out is not None:
@@ -90,6 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim = commands.add_parser("sim", help="run a script on a simulated swarm, lockstep (deterministic)")
     sim.add_argument("script", type=file_or_builtin(SCRIPTS), help=f"controller script: a .py file defining step(robot), or an example ({', '.join(SCRIPTS.names())})")
     add_run_options(sim)
+    sim.add_argument("--workers", type=positive_int, default=1, metavar="N",
+                     help="step the robots on N processes (default 1: this one); the same run bit for bit, "
+                          "faster from about 100 robots on a machine with N free cores")
     add_sink_options(sim)
     sim.set_defaults(handler=cmd_sim)
 

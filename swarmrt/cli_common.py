@@ -36,6 +36,17 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, help="write summary.json, metrics.csv and figures here")
 
 
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
 def config_overrides(args: argparse.Namespace) -> list[str]:
     """--robots / --duration / --seed (where the command has them) as run.* overrides, then every --set."""
     picked = {"run.robots": getattr(args, "robots", None), "run.duration": getattr(args, "duration", None), "run.seed": getattr(args, "seed", None)}

@@ -154,3 +154,26 @@ def test_a_launch_that_missed_many_deadlines_says_why_and_what_helps() -> None:
     assert overload_note(behind | {"live_deliveries_late": 10}, config) is None  # 1 % of the deliveries: quiet
     assert "C speedups" not in overload_note(summary, config, speedups_built=True)
     assert "lacks the runtime's C speedups" in overload_note(summary, config, speedups_built=False)
+
+
+def test_sim_on_workers_writes_the_same_metrics(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    outs = [tmp_path / "one", tmp_path / "two"]
+    for out, workers in zip(outs, ["1", "2"]):
+        assert main(["sim", GOSSIP, "--robots", "12", "--duration", "1.5", "--workers", workers, "--out", str(out)]) == 0
+    assert (outs[1] / "metrics.csv").read_bytes() == (outs[0] / "metrics.csv").read_bytes()
+    summaries = [json.loads((out / "summary.json").read_text()) for out in outs]
+    for summary in summaries:
+        summary.pop("wall_time"), summary.pop("robot_steps_per_s")
+    assert summaries[1] == summaries[0]
+
+
+def test_sim_refuses_more_workers_than_robots(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sim", GOSSIP, "--robots", "6", "--duration", "0.3", "--workers", "7"]) == 2
+    assert "--workers: 7 workers for 6 robots" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("workers", ["0", "two"])
+def test_sim_refuses_a_worker_count_that_is_not_a_positive_integer(workers: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        main(["sim", GOSSIP, "--workers", workers])
+    assert exit_.value.code == 2 and "--workers" in capsys.readouterr().err

@@ -77,12 +77,15 @@ GOLDEN = {
 }
 
 
-def run_digest(tmp_path: Path, case: str, decode: bool = False) -> str:
-    """sha256 of every packet emitted (in order), metrics.csv, and the summary without its wall-clock figures."""
+def run_digest(tmp_path: Path, case: str | dict, decode: bool = False, workers: int = 1, script: Path | None = None) -> str:
+    """sha256 of every packet emitted (in order), metrics.csv, events, and the summary without its
+    wall-clock figures. `case`: a name in CASES or a config tree; `script`: EVERYTHING by default."""
     path = tmp_path / "everything.py"
     path.write_text(textwrap.dedent(EVERYTHING))
-    script = Script.load(SCRIPTS.path("gossip") if case == "gossip" else path)
-    sim = LockstepSim(script, validate(CASES[case]), Recorder(events_to=None), decode=decode)
+    if script is None:
+        script = SCRIPTS.path("gossip") if case == "gossip" else path
+    tree = CASES[case] if isinstance(case, str) else case
+    sim = LockstepSim(Script.load(script), validate(tree), Recorder(events_to=None), decode=decode, workers=workers)
     digest = hashlib.sha256()
     schedule = sim._schedule
 
@@ -98,8 +101,11 @@ def run_digest(tmp_path: Path, case: str, decode: bool = False) -> str:
     for volatile in ("wall_time", "robot_steps_per_s"):
         summary.pop(volatile)
     digest.update(repr(sorted(summary.items())).encode())
-    for runtime in sim.runtimes:
-        digest.update(repr(sorted(runtime.stats.items())).encode())
+    for stats in sim.robot_stats():
+        digest.update(repr(sorted(stats.items())).encode())
+    if sim.recorder.events:  # none in the pinned runs: their digests stay as they were
+        digest.update(repr(sim.recorder.events).encode())
+    sim.close()
     return digest.hexdigest()
 
 

@@ -23,7 +23,8 @@ Swarm metrics and the frame are recorded at kG, as with aligned clocks. Aligned 
 are the grid G = 1: the five phases above, bit for bit.
 
 No randomness outside seeded generators, no wall clock in the loop: the same
-seed gives the same run, bit for bit.
+seed gives the same run, bit for bit. `workers=W` steps the robots on W processes
+(swarmrt.drivers.lockstep_workers) and gives that same run.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ from tqdm import tqdm
 from swarmrt.config import Config
 from swarmrt.drivers.clocks import RobotClocks
 from swarmrt.drivers.collector import fewer_collections
+from swarmrt.drivers.lockstep_workers import RobotWorkers, StepResult, split_by_x
 from swarmrt.link import LinkModel
 from swarmrt.metrics import SwarmMetrics
 from swarmrt.recorder import Frame, Packets, Recorder, run_summary
@@ -64,9 +66,16 @@ class _Pending:
 class LockstepSim:
     """One run of a script on a swarm. `reset()` then `step()` until `done`, or just `run()`."""
 
-    def __init__(self, script: Script, config: Config, recorder: Recorder | None = None, decode: bool = False) -> None:
+    def __init__(self, script: Script, config: Config, recorder: Recorder | None = None, decode: bool = False,
+                 workers: int = 1) -> None:
         """`decode`: every receiver decodes the bytes it hears, as a live robot does, instead of
-        taking the packet its sender's out-queue built (slower; the same run bit for bit)."""
+        taking the packet its sender's out-queue built (slower; the same run bit for bit).
+        `workers`: robots stepped on this many processes (1: in this one); the same run bit for
+        bit. Call close() to end them when done (run() does not, so reset() can run again)."""
+        if not 1 <= workers <= config.run.robots:
+            raise ValueError(f"workers: between 1 and the {config.run.robots} robots, got {workers}")
+        self.workers = workers
+        self._robot_workers: RobotWorkers | None = None
         self.script = script
         self.decode = decode
         self.config = config
@@ -75,8 +84,9 @@ class LockstepSim:
         self.steps_total = max(1, round(config.run.duration * config.run.rate))
         self.swarm_metrics = SwarmMetrics(config)
         self.ids = list(range(config.run.robots))
-        self.runtimes: list[RobotRuntime] = []
+        self.runtimes: list[RobotRuntime] = []  # in this process; empty with workers
         self.world: World | None = None
+        self._loaded = False
         self.reset()
 
     # -- Gymnasium-style contract ------------------------------------------
@@ -94,14 +104,21 @@ class LockstepSim:
         self.world = make_world(config, poses, self.ids)
         self.link = LinkModel(config.link, len(self.ids), generator(seed, "link"))
         self.clocks = RobotClocks(config)
-        if self.runtimes:
+        if self._loaded:
             for runtime in self.runtimes:
                 runtime.reset()
+            if self._robot_workers is not None:
+                self._robot_workers.reset()
+        elif self.workers > 1:
+            self._robot_workers = RobotWorkers(self.script, split_by_x(poses[:, 0], self.workers), len(self.ids),
+                                               params=config.params, packet_bytes=config.link.packet_bytes, seed=seed,
+                                               decode=self.decode)
         else:
             self.runtimes = [
                 RobotRuntime(i, self.script, params=config.params, packet_bytes=config.link.packet_bytes, seed=seed)
                 for i in self.ids
             ]
+        self._loaded = True
         self.step_index = 0
         self.counters: defaultdict[str, int] = defaultdict(int)
         self._pending: defaultdict[int, _Pending] = defaultdict(_Pending)
@@ -114,6 +131,7 @@ class LockstepSim:
         self._links: list[np.ndarray] = []  # deliveries since the last frame
         self._commands: dict[int, Any] = {}
         self._radio_mark = (0, 0)  # delivered, lost at the last metrics record
+        self._unrecorded: tuple | None = None  # (frame, time, poses, counters) of a record point (_record_swarm)
 
     @property
     def time(self) -> float:
@@ -125,6 +143,11 @@ class LockstepSim:
 
     def step(self) -> None:
         """One control tick k: every grid point of [k / rate, (k + 1) / rate) where robots step (module docstring)."""
+        self._tick()
+        self._record_swarm()
+
+    def _tick(self) -> None:
+        """step() but for the swarm's last record, which may wait (_record_swarm)."""
         grid = self.clocks.grid
         start, end = self.step_index * grid, (self.step_index + 1) * grid
         point = start
@@ -142,23 +165,23 @@ class LockstepSim:
             self._world_at = point
         now = point / (self.config.run.rate * self.clocks.grid)
         poses = world.poses()
-        inboxes, links = self._deliver(point, poses)
+        due = self._due(point, poses)
+        links = np.column_stack((due[1], due[0]))
         self._links.append(links)
         stepping = np.flatnonzero(self._next_at == point)
+        steps = self._next_k[stepping].tolist()
+        times = list(map(self.clocks.clock, stepping.tolist(), steps))
         packets: dict[int, bytes | None] = {}
         commands = {}
-        clock = self.clocks.clock
-        for i, k in zip(stepping.tolist(), self._next_k[stepping].tolist()):
-            runtime = self.runtimes[i]
-            packet, command = runtime.step(clock(i, k), inboxes[i], world.sensors(runtime.id))
+        for time, (i, packet, command, failure, logs) in zip(times, self._step_robots(stepping.tolist(), steps, times, due)):
+            robot_id = self.ids[i]
             packets[i] = packet
-            commands[runtime.id] = command
-            if runtime.failure is not None and runtime.id not in self._reported_failures:
-                self._reported_failures.add(runtime.id)
-                self.recorder.event(now, runtime.id, f"script error, robot stopped:\n{runtime.failure}")
-            logs = runtime.take_logs()
+            commands[robot_id] = command
+            if failure is not None and robot_id not in self._reported_failures:
+                self._reported_failures.add(robot_id)
+                self.recorder.event(now, robot_id, f"script error, robot stopped:\n{failure}")
             if logs:
-                self.recorder.metrics(runtime.time, runtime.id, dict(logs))
+                self.recorder.metrics(time, robot_id, dict(logs))
         self._next_k[stepping] += 1
         self._next_at[stepping] = self.clocks.grid_index(stepping, self._next_k[stepping])
         self._schedule(now, packets, poses)
@@ -166,9 +189,10 @@ class LockstepSim:
         self._commands.update(commands)
         if not record:
             return
+        frame = None
         if self.recorder.sinks:
             links = np.concatenate(self._links) if len(self._links) > 1 else links
-            self.recorder.frame(Frame(self.step_index, now, self.ids, poses, links, dict(self._commands)))
+            frame = Frame(self.step_index, now, self.ids, poses, links, dict(self._commands))
         self._links = []
         rate = self.config.run.rate
         delivered_before, lost_before = self._radio_mark
@@ -177,7 +201,22 @@ class LockstepSim:
             "packets/dropped_per_s": (self.counters["lost"] - lost_before) * rate,
         }
         self._radio_mark = (self.counters["delivered"], self.counters["lost"])
-        self.recorder.metrics(now, None, self.swarm_metrics(poses) | radio | world.metrics())
+        self._unrecorded = (frame, now, poses, radio | world.metrics())
+        if self._robot_workers is None:
+            self._record_swarm()
+
+    def _record_swarm(self) -> None:
+        """The frame and swarm metrics of the last record point, if not yet recorded. With
+        workers this waits until the next point's robots are stepping, so that the lockstep's
+        own work overlaps theirs; the recorder sees the same calls in the same order."""
+        if self._unrecorded is None:
+            return
+        frame, now, poses, counters = self._unrecorded
+        self._unrecorded = None
+        if frame is not None:
+            self.recorder.frame(frame)
+        swarm = self.swarm_metrics(poses)
+        self.recorder.metrics(now, None, swarm | counters)
 
     def run(self, progress: bool = True) -> dict[str, Any]:
         """Step to the end; returns the summary (also what `summary.json` holds)."""
@@ -185,19 +224,33 @@ class LockstepSim:
         with fewer_collections(), tqdm(total=self.steps_total, unit="step", delay=2.0, disable=not progress, leave=False) as bar:
             try:
                 while not self.done:
-                    self.step()
+                    self._tick()
                     bar.update()
             finally:
+                self._record_swarm()
                 self.wall_time += wallclock.perf_counter() - started
                 for runtime in self.runtimes:
                     runtime.close()
+                if self._robot_workers is not None:
+                    self._robot_workers.finish()
                 self.recorder.close()
         return self.summary()
 
+    def close(self) -> None:
+        """End the worker processes, if any (the sim cannot step after it); idempotent."""
+        if self._robot_workers is not None:
+            self._robot_workers.close()
+
+    def robot_stats(self) -> list[dict[str, int]]:
+        """Each robot's counters (RobotRuntime.stats), in id order, wherever the robots run."""
+        if self._robot_workers is not None:
+            return self._robot_workers.stats()
+        return [dict(runtime.stats) for runtime in self.runtimes]
+
     def summary(self) -> dict[str, Any]:
         robot_stats = defaultdict(int)
-        for runtime in self.runtimes:
-            for name, count in runtime.stats.items():
+        for stats in self.robot_stats():
+            for name, count in stats.items():
                 robot_stats[name] += count
         _, lambda2 = self.recorder.series("lambda2")
         packets = Packets(
@@ -214,18 +267,49 @@ class LockstepSim:
 
     # -- radio ----------------------------------------------------------------
 
+    def _step_robots(self, stepping: list[int], steps: list[int], times: list[float],
+                     due: tuple[np.ndarray, ...]) -> list[StepResult]:
+        """Phase 3: the robots stepping at this point (ascending), in this process or on the workers."""
+        world = self.world
+        sensors = [world.sensors(self.ids[i]) for i in stepping]
+        if self._robot_workers is not None:
+            self._robot_workers.send(stepping, steps, times, sensors, due)
+            self._record_swarm()  # while they step
+            return self._robot_workers.receive(stepping)
+        receivers, senders, distances, azimuths, sent, arrivals, packets = due
+        # Python scalars once for all (tolist), the deliveries built at C level, then each
+        # receiver's run of them (sorted by receiver) is its inbox.
+        fields = zip(senders.tolist(), distances.tolist(), azimuths.tolist(), sent.tolist(), arrivals.tolist(), packets)
+        deliveries = list(map(_new_tuple, repeat(Delivery), fields))
+        starts = np.searchsorted(receivers, stepping, side="left").tolist()
+        ends = np.searchsorted(receivers, stepping, side="right").tolist()
+        results = []
+        for i, now, sensed, start, end in zip(stepping, times, sensors, starts, ends):
+            runtime = self.runtimes[i]
+            packet, command = runtime.step(now, deliveries[start:end], sensed)
+            results.append(StepResult(i, packet, command, runtime.failure, runtime.take_logs()))
+        return results
+
+    # -- radio ----------------------------------------------------------------
+
     def _schedule(self, now: float, packets: dict[int, bytes | None], poses: np.ndarray) -> None:
         """Each delivery of the packets sent at `now`, due at its receiver's first step strictly after arrival."""
         senders = np.array([i for i, packet in packets.items() if packet is not None], dtype=np.int64)
         if senders.size == 0:
             return
         self.counters["sent"] += senders.size
-        # Each sender's packet as its receivers decode it, built by its out-queue (no decoding
-        # needed), or its bytes with `decode` (each receiver decodes them, as a live robot does).
-        decoded = [packets[i] if self.decode else self.runtimes[i].sent for i in senders.tolist()]
         out = self.link.transmissions(senders, poses[:, :2], now)
         self.counters["lost"] += out.lost
         self.counters["out_of_range"] += out.out_of_range
+        if self._robot_workers is not None:
+            # Packets by name (sender, step); a worker holds each its robots hear (lockstep_workers).
+            refs = self._robot_workers.sent(senders.tolist(), (self._next_k[senders] - 1).tolist(),
+                                            [packets[i] for i in senders.tolist()],
+                                            np.bincount(out.slot, minlength=senders.size)).tolist()
+        else:
+            # Each sender's packet as its receivers decode it, built by its out-queue (no decoding
+            # needed), or its bytes with `decode` (each receiver decodes them, as a live robot does).
+            refs = [packets[i] if self.decode else self.runtimes[i].sent for i in senders.tolist()]
         if out.receiver.size == 0:
             return
         _, due = self.clocks.next_steps(out.receiver, out.arrival)
@@ -238,13 +322,16 @@ class LockstepSim:
             pending.receivers.append(out.receiver[chosen])
             pending.arrivals.append(out.arrival[chosen])
             pending.sent.append(now)
-            pending.packets.append(list(map(decoded.__getitem__, out.slot[chosen].tolist())))
+            pending.packets.append(list(map(refs.__getitem__, out.slot[chosen].tolist())))
 
-    def _deliver(self, point: int, poses: np.ndarray) -> tuple[list[list[Delivery]], np.ndarray]:
-        """Each robot's inbox at grid point `point`, and the (sender, receiver) pairs delivered."""
+    def _due(self, point: int, poses: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Phase 2: what is delivered at grid point `point`, as columns sorted by receiver, then
+        arrival: (receivers, senders, distances, azimuths, sent, arrivals, packets)."""
         pending = self._pending.pop(point, None)
         if pending is None:
-            return [[] for _ in self.ids], np.empty((0, 2), dtype=np.int64)
+            empty = np.empty(0, dtype=np.int64)
+            nothing = np.empty(0)
+            return empty, empty, nothing, nothing, nothing, nothing, np.empty(0, dtype=np.int64) if self._robot_workers else []
         senders = np.concatenate(pending.senders)
         receivers = np.concatenate(pending.receivers)
         arrivals = np.concatenate(pending.arrivals)
@@ -252,14 +339,6 @@ class LockstepSim:
         packets = [p for chunk in pending.packets for p in chunk]
         distances, azimuths = self.link.measure(senders, receivers, poses)
         order = np.lexsort((arrivals, receivers))  # each inbox in arrival order
-        # Python scalars once for all (tolist), the deliveries built at C level, then each
-        # receiver's run of them (sorted by receiver) is its inbox.
-        fields = zip(
-            senders[order].tolist(), distances[order].tolist(), azimuths[order].tolist(),
-            sent[order].tolist(), arrivals[order].tolist(), map(packets.__getitem__, order.tolist()),
-        )
-        deliveries = list(map(_new_tuple, repeat(Delivery), fields))
-        ends = np.cumsum(np.bincount(receivers, minlength=len(self.ids))).tolist()
-        inboxes = [deliveries[begin:end] for begin, end in zip([0, *ends], ends)]
         self.counters["delivered"] += len(order)
-        return inboxes, np.column_stack((senders, receivers))
+        packets = np.asarray(packets, dtype=np.int64)[order] if self._robot_workers else list(map(packets.__getitem__, order.tolist()))
+        return receivers[order], senders[order], distances[order], azimuths[order], sent[order], arrivals[order], packets

@@ -55,11 +55,12 @@ class _ProgressLines:
 
 
 def run_sweep(spec: SweepSpec, out: Path, executor: Executor | None = None, progress: bool = True,
-              progress_to: TextIO = sys.stderr) -> SweepOutcome:
+              progress_to: TextIO | None = None) -> SweepOutcome:
     """Run every (combination, seed) of `spec` not yet in `out`/runs.csv on `executor` (default: local
     worker processes, one per CPU). Ctrl-C stops queued runs, keeps the ones that finish, and returns.
-    Progress goes to `progress_to`: a bar on a terminal, a line every 30 s elsewhere."""
+    Progress goes to `progress_to` (default stderr): a bar on a terminal, a line every 30 s elsewhere."""
     executor = executor or LocalExecutor()
+    progress_to = progress_to or sys.stderr  # the stream of the call, not of the import
     store = RunStore(out, spec)
     done = store.finished()
     jobs = plan_runs(spec, skip=done)
