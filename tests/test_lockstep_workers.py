@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import sys
 import textwrap
 import time
 from pathlib import Path
@@ -19,6 +20,7 @@ from swarmrt.drivers import lockstep_workers
 from swarmrt.drivers.lockstep_workers import WorkerDied, split_by_x
 from swarmrt.recorder import Recorder
 from swarmrt.runtime import Script, ScriptError
+from live_harness import wait_for
 from test_golden import CASES, GOLDEN, run_digest
 
 # Robot 3 raises at its fifth step; robot 5 prints (a worker's stdout carries its protocol).
@@ -203,3 +205,37 @@ def test_robots_split_into_equal_bands_of_starting_x() -> None:
     assert sorted(i for group in groups for i in group) == list(range(7))
     assert [len(group) for group in groups] == [3, 2, 2]
     assert [sorted(xs[group].tolist()) for group in groups] == [[0.1, 0.5, 1.0], [2.0, 3.0], [4.0, 5.0]]
+
+
+# Every robot marks the file once it has stepped five times: the run is under way on every process.
+MARKING = """
+from pathlib import Path
+
+def step(robot):
+    if robot.step_count == 5:
+        Path(robot.params["marks"], str(robot.id)).touch()
+"""
+
+
+def test_ctrl_c_stops_a_run_on_workers_cleanly_and_keeps_what_was_recorded(tmp_path: Path) -> None:
+    script, marks, out = tmp_path / "marking.py", tmp_path / "marks", tmp_path / "out"
+    script.write_text(textwrap.dedent(MARKING))
+    marks.mkdir()
+    # Its own process group, as a terminal's foreground job: Ctrl-C reaches every process in it.
+    sim = subprocess.Popen([sys.executable, "-m", "swarmrt.cli", "sim", str(script), "--robots", "6", "--duration", "10000",
+                            "--workers", "3", "--set", f'params.marks="{marks}"', "--out", str(out)],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        assert wait_for(lambda: len(list(marks.iterdir())) == 6, timeout=60)
+        workers = [int(pid) for pid in Path(f"/proc/{sim.pid}/task/{sim.pid}/children").read_text().split()]
+        assert len(workers) == 2
+        os.killpg(sim.pid, signal.SIGINT)
+        _, err = sim.communicate(timeout=60)
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+            sim.wait()
+    assert sim.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "swarmrt: interrupted" and "Traceback" not in err
+    assert (out / "metrics.csv").read_text().count("\n") > 6  # the steps before Ctrl-C are there
+    assert _wait_gone(workers)

@@ -274,8 +274,11 @@ class LockstepSim:
         sensors = [world.sensors(self.ids[i]) for i in stepping]
         if self._robot_workers is not None:
             self._robot_workers.send(stepping, steps, times, sensors, due)
-            self._record_swarm()  # while they step
-            return self._robot_workers.receive(stepping)
+            try:
+                self._record_swarm()  # while they step
+            finally:
+                results = self._robot_workers.receive(stepping)  # the streams stay in step, come what may
+            return results
         receivers, senders, distances, azimuths, sent, arrivals, packets = due
         # Python scalars once for all (tolist), the deliveries built at C level, then each
         # receiver's run of them (sorted by receiver) is its inbox.

@@ -24,8 +24,10 @@ from __future__ import annotations
 import marshal
 import os
 import pickle
+import signal
 import subprocess
 import sys
+import threading
 import traceback
 import weakref
 from itertools import repeat
@@ -96,6 +98,8 @@ class RobotWorkers:
         self._processes: list[subprocess.Popen] = []  # group w's is [w - 1]
         self._local: _Worker | None = None  # group 0
         self._local_request: tuple | None = None
+        self._holding = False  # Ctrl-C held back during an exchange (_hold_interrupts)
+        self._interrupted = False
         self.broken = False  # an exchange failed: the workers are stopped
         # Stopped at garbage collection or exit if close() was not called: no stray process.
         self._finalizer = weakref.finalize(self, _stop, self._processes)
@@ -189,6 +193,17 @@ class RobotWorkers:
         `due` is what they hear, as columns (receivers, senders, distances, azimuths, sent,
         arrivals, packet names) sorted by receiver."""
         self._check_running()
+        self._hold_interrupts()
+        try:
+            self._send_step(stepping, steps, times, sensors, due)
+        except BaseException:
+            self.broken = True  # a request may be half written: the streams are out of step
+            self.close()
+            self._release_interrupts()
+            raise
+
+    def _send_step(self, stepping: list[int], steps: list[int], times: list[float], sensors: list[Any],
+                   due: tuple[np.ndarray, ...]) -> None:
         receivers, *columns, names = due
         worker = self.worker_of[receivers]
         stepping_worker = self.worker_of[stepping].tolist()
@@ -219,9 +234,35 @@ class RobotWorkers:
                 held.discard(name)
 
     def receive(self, stepping: list[int]) -> list[StepResult]:
-        """What the robots of the last send() gave, in the order of `stepping`."""
-        by_robot = {result[0]: StepResult(*result) for results in self._replies() for result in results}
+        """What the robots of the last send() gave, in the order of `stepping`; a Ctrl-C during
+        the exchange is raised here, once every reply is in."""
+        try:
+            replies = self._replies()
+        finally:
+            self._release_interrupts()
+        by_robot = {result[0]: StepResult(*result) for results in replies for result in results}
         return [by_robot[i] for i in stepping]
+
+    def _hold_interrupts(self) -> None:
+        """Hold Ctrl-C back until the exchange is over (`_release_interrupts`): a request cut in
+        half, or replies left unread, would put the streams out of step. Only where Ctrl-C is
+        Python's default KeyboardInterrupt, in the main thread; elsewhere an interrupted
+        exchange stops the workers instead."""
+        if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            self._interrupted = False
+            signal.signal(signal.SIGINT, self._note_interrupt)
+            self._holding = True
+
+    def _note_interrupt(self, signum: int, frame: Any) -> None:
+        self._interrupted = True
+
+    def _release_interrupts(self) -> None:
+        if not self._holding:
+            return
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        self._holding = False
+        if self._interrupted:
+            raise KeyboardInterrupt
 
     def reset(self) -> None:
         """Every robot starts over (RobotRuntime.reset), keeping its script instance."""
@@ -246,9 +287,17 @@ class RobotWorkers:
 
     def _request(self, request: tuple) -> list[Any]:
         self._check_running()
-        for w in range(len(self.groups)):
-            self._send(w, request)
-        return self._replies()
+        self._hold_interrupts()
+        try:
+            for w in range(len(self.groups)):
+                self._send(w, request)
+            return self._replies()
+        except BaseException:
+            self.broken = True
+            self.close()
+            raise
+        finally:
+            self._release_interrupts()
 
     def close(self) -> None:
         """End the worker processes (closing their stdin); idempotent."""
@@ -361,6 +410,9 @@ def serve(requests: IO[bytes], replies: IO[bytes]) -> None:
 
 def main() -> None:
     """`python -m swarmrt.drivers.lockstep_workers`: serve the lockstep on stdin and stdout."""
+    # Ctrl-C reaches the whole process group; the lockstep decides what it means (it finishes
+    # the run and closes the workers' stdin), so a worker leaves only when its stdin ends.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     # The protocol owns the original stdout; anything else written to stdout (a script's
     # print(), a C library) goes to stderr instead.
     protocol_out = os.fdopen(os.dup(1), "wb")
