@@ -57,7 +57,8 @@ class LinkModel:
         positions = np.asarray(positions, dtype=float)
         if positions.shape != (self.n_robots, 2):
             raise ValueError(f"positions must have shape ({self.n_robots}, 2), got {positions.shape}")
-        if senders.ndim != 1 or np.any((senders < 0) | (senders >= self.n_robots)):
+        # ndarray's own min and max: np.any's Python wrapper cost more than the rest of a small call.
+        if senders.ndim != 1 or (senders.size and (senders.min() < 0 or senders.max() >= self.n_robots)):
             raise ValueError(f"senders must be a 1-D array of indices in [0, {self.n_robots})")
 
         send_times = np.asarray(send_time, dtype=float)
@@ -113,7 +114,7 @@ _DENSE_PAIRS_MAX = 300 * 300
 def _pairs_in_range(points: np.ndarray, positions: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
     """(i, j) with |points[i] - positions[j]| <= radius, ordered by i then j."""
     if len(points) * len(positions) <= _DENSE_PAIRS_MAX:
-        return np.nonzero(cdist(points, positions) <= radius)
+        return (cdist(points, positions) <= radius).nonzero()
     # Single-shot trees: skipping balancing makes the build, the dominant cost, cheaper.
     point_tree = KDTree(points, balanced_tree=False, compact_nodes=False)
     robot_tree = KDTree(positions, balanced_tree=False, compact_nodes=False)

@@ -205,3 +205,15 @@ def test_a_batch_of_packets_each_leaves_at_its_own_time_and_keeps_its_slot():
     assert rows == [(0, 0, 1, pytest.approx(1.01)), (1, 1, 0, pytest.approx(2.01)), (2, 0, 1, pytest.approx(3.01))]
     with pytest.raises(ValueError, match="one per sender"):
         make_link(3).transmissions(np.array([0, 1]), positions, np.array([1.0, 2.0, 3.0]))
+
+
+@pytest.mark.parametrize("senders", [[-1], [0, 3], [[0, 1]]])
+def test_a_sender_that_is_no_robot_index_is_refused(senders):
+    link = make_link(3)
+    with pytest.raises(ValueError, match=r"senders must be a 1-D array of indices in \[0, 3\)"):
+        link.transmissions(np.array(senders), np.zeros((3, 2)), 0.0)
+
+
+def test_no_senders_is_no_delivery():
+    out = make_link(3).transmissions(np.array([], dtype=np.int64), np.zeros((3, 2)), 0.0)
+    assert out.receiver.size == 0 and out.lost == 0 and out.out_of_range == 0
