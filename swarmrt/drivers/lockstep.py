@@ -32,7 +32,6 @@ from __future__ import annotations
 import time as wallclock
 from collections import defaultdict
 from dataclasses import dataclass, field
-from itertools import repeat
 from typing import Any
 
 import numpy as np
@@ -41,16 +40,15 @@ from tqdm import tqdm
 from swarmrt.config import Config
 from swarmrt.drivers.clocks import RobotClocks
 from swarmrt.drivers.collector import fewer_collections
-from swarmrt.drivers.lockstep_workers import RobotWorkers, StepResult, split_by_x
+from swarmrt.drivers.lockstep_workers import RobotWorkers, StepResult, split_by_x, step_group
 from swarmrt.link import LinkModel
 from swarmrt.metrics import SwarmMetrics
 from swarmrt.recorder import Frame, Packets, Recorder, run_summary
-from swarmrt.runtime import Delivery, Packet, RobotRuntime, Script
+from swarmrt.runtime import Packet, RobotRuntime, Script
 from swarmrt.seeding import generator
 from swarmrt.worlds import World, make_world
 from swarmrt.layout import initial_poses
 
-_new_tuple = tuple.__new__  # a named tuple from a tuple of exactly its fields
 
 @dataclass
 class _Pending:
@@ -279,19 +277,8 @@ class LockstepSim:
             finally:
                 results = self._robot_workers.receive(stepping)  # the streams stay in step, come what may
             return results
-        receivers, senders, distances, azimuths, sent, arrivals, packets = due
-        # Python scalars once for all (tolist), the deliveries built at C level, then each
-        # receiver's run of them (sorted by receiver) is its inbox.
-        fields = zip(senders.tolist(), distances.tolist(), azimuths.tolist(), sent.tolist(), arrivals.tolist(), packets)
-        deliveries = list(map(_new_tuple, repeat(Delivery), fields))
-        starts = np.searchsorted(receivers, stepping, side="left").tolist()
-        ends = np.searchsorted(receivers, stepping, side="right").tolist()
-        results = []
-        for i, now, sensed, start, end in zip(stepping, times, sensors, starts, ends):
-            runtime = self.runtimes[i]
-            packet, command = runtime.step(now, deliveries[start:end], sensed)
-            results.append(StepResult(i, packet, command, runtime.failure, runtime.take_logs()))
-        return results
+        *columns, packets = due
+        return step_group(self.runtimes, stepping, times, sensors, tuple(columns), packets)
 
     # -- radio ----------------------------------------------------------------
 

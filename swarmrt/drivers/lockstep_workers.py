@@ -32,6 +32,7 @@ import traceback
 import weakref
 from itertools import repeat
 from pathlib import Path
+from collections.abc import Mapping, Sequence
 from typing import IO, Any, NamedTuple
 
 import numpy as np
@@ -240,7 +241,7 @@ class RobotWorkers:
             replies = self._replies()
         finally:
             self._release_interrupts()
-        by_robot = {result[0]: StepResult(*result) for results in replies for result in results}
+        by_robot = {result.robot: result for results in replies for result in results}
         return [by_robot[i] for i in stepping]
 
     def _hold_interrupts(self) -> None:
@@ -339,24 +340,18 @@ class _Worker:
         packets = self.packets
         for name, data in arriving.items():
             packets[name] = data if self.decode else _decoded(data)
-        fields = zip(senders.tolist(), distances.tolist(), azimuths.tolist(), sent.tolist(), arrivals.tolist(),
-                     map(packets.__getitem__, names.tolist()))
-        deliveries = list(map(_new_tuple, repeat(Delivery), fields))
+        heard = list(map(packets.__getitem__, names.tolist()))
         for name in forget:
             packets.pop(name, None)
-        starts = np.searchsorted(receivers, stepping, side="left").tolist()
-        ends = np.searchsorted(receivers, stepping, side="right").tolist()
-        results = []
-        for i, k, now, sensed, start, end in zip(stepping, steps, times, sensors, starts, ends):
-            runtime = self.runtimes[i]
-            packet, command = runtime.step(now, deliveries[start:end], sensed)
+        results = step_group(self.runtimes, stepping, times, sensors, (receivers, senders, distances, azimuths, sent, arrivals), heard)
+        for n, (k, (i, packet, command, failure, logs)) in enumerate(zip(steps, results)):
             if packet is not None:
-                packets[k * self.robots + i] = packet if self.decode else runtime.sent
-            failure = None
-            if runtime.failure is not None and i not in self.reported:
-                self.reported.add(i)
-                failure = runtime.failure
-            results.append((i, packet, command, failure, runtime.take_logs()))  # a StepResult
+                packets[k * self.robots + i] = packet if self.decode else self.runtimes[i].sent
+            if failure is not None:
+                if i in self.reported:  # told once: a failed robot's traceback does not cross again
+                    results[n] = StepResult(i, packet, command, None, logs)
+                else:
+                    self.reported.add(i)
         return results
 
     def reset(self) -> None:
@@ -371,6 +366,26 @@ class _Worker:
 
     def stats(self) -> list[tuple[int, dict[str, int]]]:
         return [(i, dict(runtime.stats)) for i, runtime in self.runtimes.items()]
+
+
+def step_group(runtimes: Mapping[int, RobotRuntime] | Sequence[RobotRuntime], stepping: list[int], times: list[float],
+               sensors: list[Any], due: tuple[np.ndarray, ...], packets: list[Packet | bytes]) -> list[StepResult]:
+    """Phase 3 for a group of robots: each of `stepping` (ascending) steps at its time with its
+    sensors and its inbox, cut from `due` (columns receivers, senders, distances, azimuths, sent,
+    arrivals, sorted by receiver; `packets` beside them). The failure is the robot's, every step."""
+    receivers, senders, distances, azimuths, sent, arrivals = due
+    # Python scalars once for all (tolist), the deliveries built at C level, then each
+    # receiver's run of them is its inbox.
+    fields = zip(senders.tolist(), distances.tolist(), azimuths.tolist(), sent.tolist(), arrivals.tolist(), packets)
+    deliveries = list(map(_new_tuple, repeat(Delivery), fields))
+    starts = np.searchsorted(receivers, stepping, side="left").tolist()
+    ends = np.searchsorted(receivers, stepping, side="right").tolist()
+    results = []
+    for i, now, sensed, start, end in zip(stepping, times, sensors, starts, ends):
+        runtime = runtimes[i]
+        packet, command = runtime.step(now, deliveries[start:end], sensed)
+        results.append(StepResult(i, packet, command, runtime.failure, runtime.take_logs()))
+    return results
 
 
 def _decoded(data: bytes) -> Packet | bytes:
@@ -421,4 +436,8 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    # Run the module by its own name, so that what a worker pickles (StepResult) is the class
+    # the lockstep knows, not a copy in __main__.
+    from swarmrt.drivers.lockstep_workers import main as serve_the_lockstep
+
+    serve_the_lockstep()
