@@ -16,7 +16,9 @@ packets as they were sent. Either kind stays until the lockstep says its last de
 done (`forget`). A packet is named by its sender and the sender's step: k * robots + i.
 
 Protocol: frames of an 8-byte little-endian length and a pickle, on the worker's stdin (requests)
-and stdout (replies). A worker exits when its stdin closes, so it never outlives the lockstep.
+and stdout (replies); only the lockstep's own child processes are on either end. A worker exits
+when its stdin closes, so it never outlives the lockstep, and ignores Ctrl-C, which the lockstep
+holds back until an exchange is over so that the streams stay in step.
 """
 
 from __future__ import annotations
@@ -30,17 +32,17 @@ import sys
 import threading
 import traceback
 import weakref
+from collections.abc import Mapping, Sequence
 from itertools import repeat
 from pathlib import Path
-from collections.abc import Mapping, Sequence
 from typing import IO, Any, NamedTuple
 
 import numpy as np
 
 from swarmrt.runtime import Delivery, MalformedPacket, Packet, RobotRuntime, Script, ScriptError, decode_packet
 
-_new_tuple = tuple.__new__
-_LENGTH = 8
+_new_tuple = tuple.__new__  # a named tuple from a tuple of exactly its fields
+_LENGTH = 8  # bytes of a frame's length
 
 
 class WorkerDied(RuntimeError):
@@ -53,7 +55,7 @@ class StepResult(NamedTuple):
     robot: int
     packet: bytes | None
     command: Any
-    failure: str | None  # the robot's failure, the first time the lockstep hears of it
+    failure: str | None  # the robot's traceback once it has failed (from a worker: the first time only)
     logs: list[tuple[str, Any]]
 
 
