@@ -235,7 +235,7 @@ class LockstepSim:
         return self.summary()
 
     def close(self) -> None:
-        """End the worker processes, if any (the sim cannot step after it); idempotent."""
+        """End the worker processes, if any; a sim with workers cannot step after it. Idempotent."""
         if self._robot_workers is not None:
             self._robot_workers.close()
 
