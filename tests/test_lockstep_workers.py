@@ -78,6 +78,13 @@ def test_spread_deliveries_on_random_clocks_give_the_one_process_run(tmp_path: P
     assert run_digest(tmp_path, SPREAD, workers=workers) == run_digest(tmp_path, SPREAD)
 
 
+def test_robots_that_drive_give_the_one_process_run(tmp_path: Path) -> None:
+    # Commands that move the robots cross back from the workers; the world moves them the same.
+    tree = {"run": {"robots": 9, "duration": 3.0, "seed": 4}, "world": {"arena": [1.5, 1.5]}}
+    walk = SCRIPTS.path("random_walk")
+    assert run_digest(tmp_path, tree, workers=3, script=walk) == run_digest(tmp_path, tree, script=walk)
+
+
 def test_a_failing_robot_on_a_worker_stops_alone_as_in_one_process(tmp_path: Path, capfd: pytest.CaptureFixture) -> None:
     path = tmp_path / "failing.py"
     path.write_text(textwrap.dedent(FAILING))
