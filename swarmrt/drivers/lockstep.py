@@ -84,7 +84,6 @@ class LockstepSim:
         self.ids = list(range(config.run.robots))
         self.runtimes: list[RobotRuntime] = []  # in this process; empty with workers
         self.world: World | None = None
-        self._loaded = False
         self.reset()
 
     # -- Gymnasium-style contract ------------------------------------------
@@ -102,7 +101,7 @@ class LockstepSim:
         self.world = make_world(config, poses, self.ids)
         self.link = LinkModel(config.link, len(self.ids), generator(seed, "link"))
         self.clocks = RobotClocks(config)
-        if self._loaded:
+        if self.runtimes or self._robot_workers is not None:  # loaded by an earlier reset
             for runtime in self.runtimes:
                 runtime.reset()
             if self._robot_workers is not None:
@@ -116,7 +115,6 @@ class LockstepSim:
                 RobotRuntime(i, self.script, params=config.params, packet_bytes=config.link.packet_bytes, seed=seed)
                 for i in self.ids
             ]
-        self._loaded = True
         self.step_index = 0
         self.counters: defaultdict[str, int] = defaultdict(int)
         self._pending: defaultdict[int, _Pending] = defaultdict(_Pending)
@@ -291,15 +289,15 @@ class LockstepSim:
         out = self.link.transmissions(senders, poses[:, :2], now)
         self.counters["lost"] += out.lost
         self.counters["out_of_range"] += out.out_of_range
+        sender_list = senders.tolist()
         if self._robot_workers is not None:
             # Packets by name (sender, step); a worker holds each its robots hear (lockstep_workers).
-            refs = self._robot_workers.sent(senders.tolist(), (self._next_k[senders] - 1).tolist(),
-                                            [packets[i] for i in senders.tolist()],
+            refs = self._robot_workers.sent(sender_list, (self._next_k[senders] - 1).tolist(), [packets[i] for i in sender_list],
                                             np.bincount(out.slot, minlength=senders.size)).tolist()
         else:
             # Each sender's packet as its receivers decode it, built by its out-queue (no decoding
             # needed), or its bytes with `decode` (each receiver decodes them, as a live robot does).
-            refs = [packets[i] if self.decode else self.runtimes[i].sent for i in senders.tolist()]
+            refs = [packets[i] if self.decode else self.runtimes[i].sent for i in sender_list]
         if out.receiver.size == 0:
             return
         _, due = self.clocks.next_steps(out.receiver, out.arrival)

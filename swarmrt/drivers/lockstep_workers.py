@@ -289,16 +289,14 @@ class RobotWorkers:
         return [by_robot[i] for i in range(self.robots)]
 
     def _request(self, request: tuple) -> list[Any]:
+        """Send `request` to every group and return their replies (a failure stops the workers:
+        `_send`, `_replies`)."""
         self._check_running()
         self._hold_interrupts()
         try:
             for w in range(len(self.groups)):
                 self._send(w, request)
             return self._replies()
-        except BaseException:
-            self.broken = True
-            self.close()
-            raise
         finally:
             self._release_interrupts()
 
