@@ -117,6 +117,10 @@ def test_the_put_lane_takes_exactly_the_valid_puts_the_python_decoder_takes(raw)
     assert (vids, lane_keys, timestamps) == (tuple(p.vid for p in puts), tuple(p.key for p in puts), tuple(p.timestamp for p in puts))
     # Not copies: the very objects msgpack decoded, as the Python decoder's slices hold them.
     assert all(a is b for p, m in zip(puts, raw[start:stop]) for a, b in zip(p, m[1:]))
+    # Lazily, the same lane and columns, with the PUTs left as msgpack read them and no entries built.
+    lazy = speedups.put_lane(raw, None, None)
+    assert lazy[:2] == (start, stop) and lazy[3:6] == (vids, lane_keys, timestamps) and lazy[6] is None
+    assert lazy[2] == raw[start:stop] and all(a is b for a, b in zip(lazy[2], raw[start:stop]))
 
 
 @settings(max_examples=300, deadline=None)
@@ -135,12 +139,30 @@ def test_a_packet_decodes_the_same_with_and_without_the_speedups(raw, seq, send_
         assert all(m.vid == run.vid for run in runs for m in decoded[3][run.start:run.start + len(run.keys)])
 
 
-def _decoded(data: bytes):
+def _decoded(data: bytes, lazy: bool = False):
     try:
-        packet = decode_packet(data)
+        packet = decode_packet(data, lazy)
     except MalformedPacket:
         return ("malformed",), None
     return packet[:4], packet.puts
+
+
+@settings(max_examples=300, deadline=None)
+@given(raw_messages, st.integers(0, 2**31))
+def test_a_lazy_decoding_refuses_what_the_full_one_refuses_and_keeps_the_raw_puts(raw, seq):
+    data = messages.packer.pack([VERSION, 3, seq, 0.5, raw])
+    (full, full_runs), (lazy, lazy_runs) = _decoded(data), _decoded(data, lazy=True)
+    assert (full == ("malformed",)) == (lazy == ("malformed",))
+    if full_runs is None:
+        assert lazy == full and lazy_runs is None
+        return
+    assert [run[:4] for run in lazy_runs] == [run[:4] for run in full_runs] and all(run.entries is None for run in lazy_runs)
+    # The lane's messages are the raw PUTs; each is the full decoding's StigPut with its kind in front.
+    for run in lazy_runs:
+        lane = slice(run.start, run.start + len(run.keys))
+        assert [(int(Kind.STIG_PUT), *m) for m in full[3][lane]] == list(lazy[3][lane])
+    outside = [i for i in range(len(full[3])) if not any(r.start <= i < r.start + len(r.keys) for r in full_runs)]
+    assert [lazy[3][i] for i in outside] == [full[3][i] for i in outside]
 
 
 def test_a_well_formed_packet_takes_the_c_lane():
@@ -172,8 +194,18 @@ def test_store_newer_is_the_python_scan(stored, heard):
     result = speedups.store_newer(in_c, keys, timestamps, entries)
     assert result == stigmergy.store_newer_in_python(in_python, keys, timestamps, entries)
     assert in_c == in_python and all(in_c[k] is in_python[k] for k in in_c)  # the very entries stored
-    stop, _, stored_indices = result
+    stop, _, stored_indices, stored_entries = result
     assert all(i < stop for i in stored_indices) and stored_indices == sorted(set(stored_indices))
+    assert all(entry is entries[i] for i, entry in zip(stored_indices, stored_entries))
+    # The same PUTs as raw arrays (a lazy lane) store equal entries, built only for those stored.
+    raw = tuple((int(Kind.STIG_PUT), 1, key, *entry) for key, entry in zip(keys, entries))
+    lazy_c, lazy_python = dict(stored), dict(stored)
+    lazy = speedups.store_newer(lazy_c, keys, timestamps, raw, Entry)
+    assert lazy == stigmergy.store_newer_in_python(lazy_python, keys, timestamps, raw, Entry)
+    assert lazy_c == lazy_python and all(type(entry) is Entry for entry in lazy[3])
+    same = [i for i, (k, entry) in enumerate(zip(keys, entries)) if stored.get(k) is entry]
+    if not same:  # an entry already held, the very object, is skipped; a raw PUT never is one
+        assert lazy == result and lazy_c == in_c
 
 
 def test_store_newer_stops_at_a_conflict_and_counts_present_keys():
@@ -182,7 +214,8 @@ def test_store_newer_stops_at_a_conflict_and_counts_present_keys():
     for store_newer in (speedups.store_newer, stigmergy.store_newer_in_python):
         held = dict(stored)
         # "a" removed by a newer PUT (one present key fewer), "c" new (one more), "b" a conflict: stop there.
-        assert store_newer(held, ("a", "c", "b", "d"), (3, 1, 1, 1), (newer_removal, after, conflict, after)) == (2, 0, [0, 1])
+        assert store_newer(held, ("a", "c", "b", "d"), (3, 1, 1, 1), (newer_removal, after, conflict, after)) == (
+            2, 0, [0, 1], [newer_removal, after])
         assert held == {"a": newer_removal, "b": stored["b"], "c": after}
 
 
@@ -197,8 +230,9 @@ def test_queue_relays_is_the_python_loop(relayed, waiting, max_bytes):
     keys = tuple(key for key, _, _ in relayed)
     messages = tuple(StigPut(1, key, value, 1, 0, 0.0) for key, value, _ in relayed)
     encoded = tuple(value if has_bytes else None for _, value, has_bytes in relayed)
-    entries = tuple(Entry(value, 1, 0, 0.0) for _, value, _ in relayed)
+    entries = [Entry(value, 1, 0, 0.0) for _, value, _ in relayed]
     indices = list(range(len(relayed)))
+    raw = tuple((int(Kind.STIG_PUT), *message) for message in messages)
 
     def queued():
         lanes, lane_of = [{} for _ in Kind], {}
@@ -209,11 +243,13 @@ def test_queue_relays_is_the_python_loop(relayed, waiting, max_bytes):
 
     results = []
     for queue_relays in (speedups.queue_relays, outbox.queue_relays_in_python):
-        lanes, lane_of = queued()
-        dropped = queue_relays(lanes, lane_of, int(Kind.STIG_PUT), max_bytes, outbox._pack, 1, keys,
-                               indices, 0, messages, encoded, entries)
-        results.append((dropped, [list(lane.items()) for lane in lanes], lane_of))
-    assert results[0] == results[1]
+        for given, put_type in ((messages, None), (raw, StigPut)):  # built, or raw PUTs (a lazy lane)
+            lanes, lane_of = queued()
+            dropped = queue_relays(lanes, lane_of, int(Kind.STIG_PUT), max_bytes, outbox._pack, 1, keys,
+                                   indices, 0, given, encoded, entries, put_type)
+            results.append((dropped, [list(lane.items()) for lane in lanes], lane_of))
+    assert results[0] == results[1] == results[2] == results[3]
+    assert all(type(message) is StigPut for lane in results[1][1] for _, (_, message, _) in lane if message is not None)
 @settings(max_examples=500, deadline=None)
 @given(st.lists(st.binary(max_size=6), max_size=8), st.integers(-1, 30))
 def test_take_fitting_is_the_python_loop(sizes, room):
@@ -292,18 +328,26 @@ def test_the_c_functions_hold_no_reference_they_do_not_hand_back():
         for raw in raws:
             speedups.put_lane(raw, StigPut, Entry)
         held = dict(stored)
-        _, _, indices = speedups.store_newer(held, (key, key), (3, 4), (Entry(value, 3, 2, 0.5), Entry(value, 4, 2, 0.5)))
+        _, _, indices, made = speedups.store_newer(held, (key, key), (3, 4), (Entry(value, 3, 2, 0.5), Entry(value, 4, 2, 0.5)))
+        speedups.store_newer(dict(stored), (key, key), (3, 4), ((2, 1, key, value, 3, 2, 0.5), (2, 1, key, value, 4, 2, 0.5)), Entry)
         lanes, lane_of = [{}, {}, {(1, key): b""}], {(1, key): 2}
         put = StigPut(1, key, value, 4, 2, 0.5)
-        speedups.queue_relays(lanes, lane_of, 1, 100, outbox._pack, 1, (key, key), indices, 0, (put, put), (None, b"x"), (None, None))
-        speedups.queue_relays(lanes, lane_of, 1, 0, outbox._pack, 1, (key,), [0], 0, (put,), (b"x",), (None,))  # dropped
+        speedups.queue_relays(lanes, lane_of, 1, 100, outbox._pack, 1, (key, key), indices, 0, (put, put), (None, b"x"), made)
+        speedups.queue_relays(lanes, lane_of, 1, 0, outbox._pack, 1, (key,), [0], 0, (put,), (b"x",), [None])  # dropped
+        speedups.queue_relays([{}, {}, {}], {}, 2, 100, outbox._pack, 1, (key,), [0], 0, (good,), (b"x",), [None], StigPut)
+        try:  # `value` cannot be encoded: the error leaves no reference behind (nor the traceback, dropped here)
+            speedups.queue_relays([{}, {}, {}], {}, 2, 100, outbox._pack, 1, (key,), [0], 0, (good,), (None,), [None], StigPut)
+            raise AssertionError("an object() was encoded")
+        except messages.UnsendableValue:
+            pass
+        speedups.put_lane(raws[0], None, None)
         speedups.take_fitting(lanes[1], 3)  # takes one of the two
         speedups.take_fitting(lanes[1], 100)
         speedups.put_columns([(b"x", put, Entry(value, 4, 2, 0.5))]), speedups.put_columns([(b"x", put, None)])
         reader = speedups.EntryReader({key: Entry(value, 3, 2, 0.5)}, _Host(), stigmergy.EntryInfo)
         reader(key), reader("other")
         del reader
-        del held, lanes, lane_of, put
+        del held, lanes, lane_of, put, made
     assert (sys.getrefcount(value), sys.getrefcount(key)) == before
     lane = speedups.put_lane(raws[0], StigPut, Entry)
     assert sys.getrefcount(value) == before[0] + 8  # four PUTs and four entries hold it, nothing else

@@ -62,18 +62,21 @@ PyDoc_STRVAR(put_lane_doc,
 "put_lane(raw_messages, put_type, entry_type) -> (start, stop, puts, vids, keys, timestamps, entries) | None\n\n"
 "A packet's PUTs, when they are one block raw_messages[start:stop] of valid PUTs: each as a put_type\n"
 "(StigPut) and as an entry_type (Entry), and their columns. None when there are no PUTs, several blocks,\n"
-"or a PUT the radio does not allow (the message-by-message decoder then names it).");
+"or a PUT the radio does not allow (the message-by-message decoder then names it). With both types None\n"
+"the PUTs are not built (lazily, for a receiver that builds only those it stores): `puts` is the raw\n"
+"block raw_messages[start:stop] and `entries` None.");
 
 static PyObject *put_lane(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
 {
-    if (nargs != 3 || !PyTuple_CheckExact(args[0]) || !PyType_Check(args[1]) || !PyType_Check(args[2])) {
-        PyErr_SetString(PyExc_TypeError, "put_lane(raw_messages: tuple, put_type: type, entry_type: type)");
+    int lazy = nargs == 3 && args[1] == Py_None && args[2] == Py_None;
+    if (nargs != 3 || !PyTuple_CheckExact(args[0]) || (!lazy && (!PyType_Check(args[1]) || !PyType_Check(args[2])))) {
+        PyErr_SetString(PyExc_TypeError, "put_lane(raw_messages: tuple, put_type: type | None, entry_type: type | None)");
         return NULL;
     }
     PyObject *raw = args[0];
     PyTypeObject *put_type = (PyTypeObject *)args[1], *entry_type = (PyTypeObject *)args[2];
-    if (!PyType_IsSubtype(put_type, &PyTuple_Type) || !PyType_IsSubtype(entry_type, &PyTuple_Type)) {
-        PyErr_SetString(PyExc_TypeError, "put_lane: put_type and entry_type must be tuple types");
+    if (!lazy && (!PyType_IsSubtype(put_type, &PyTuple_Type) || !PyType_IsSubtype(entry_type, &PyTuple_Type))) {
+        PyErr_SetString(PyExc_TypeError, "put_lane: put_type and entry_type must be tuple types, or both None");
         return NULL;
     }
     Py_ssize_t size = PyTuple_GET_SIZE(raw), start = 0;
@@ -91,12 +94,18 @@ static PyObject *put_lane(PyObject *module, PyObject *const *args, Py_ssize_t na
         if (is_put_kind(PyTuple_GET_ITEM(raw, i)))
             Py_RETURN_NONE; /* a second block of PUTs: not what an out-queue sends */
     Py_ssize_t count = stop - start;
-    PyObject *puts = PyTuple_New(count), *vids = PyTuple_New(count), *keys = PyTuple_New(count);
-    PyObject *timestamps = PyTuple_New(count), *entries = PyTuple_New(count);
+    PyObject *puts = lazy ? PyTuple_GetSlice(raw, start, stop) : PyTuple_New(count), *vids = PyTuple_New(count);
+    PyObject *keys = PyTuple_New(count), *timestamps = PyTuple_New(count), *entries = lazy ? Py_NewRef(Py_None) : PyTuple_New(count);
     if (puts == NULL || vids == NULL || keys == NULL || timestamps == NULL || entries == NULL)
         goto fail;
     for (Py_ssize_t i = 0; i < count; i++) {
         PyObject *put = PyTuple_GET_ITEM(raw, start + i);
+        PyObject *vid = PyTuple_GET_ITEM(put, 1), *key = PyTuple_GET_ITEM(put, 2), *timestamp = PyTuple_GET_ITEM(put, 4);
+        PyTuple_SET_ITEM(vids, i, Py_NewRef(vid));
+        PyTuple_SET_ITEM(keys, i, Py_NewRef(key));
+        PyTuple_SET_ITEM(timestamps, i, Py_NewRef(timestamp));
+        if (lazy)
+            continue;
         PyObject *message = named_slice(put_type, put, 1, PUT_ITEMS - 1);
         PyObject *entry = named_slice(entry_type, put, 3, 4);
         if (message == NULL || entry == NULL) {
@@ -106,13 +115,6 @@ static PyObject *put_lane(PyObject *module, PyObject *const *args, Py_ssize_t na
         }
         PyTuple_SET_ITEM(puts, i, message);
         PyTuple_SET_ITEM(entries, i, entry);
-        PyObject *vid = PyTuple_GET_ITEM(put, 1), *key = PyTuple_GET_ITEM(put, 2), *timestamp = PyTuple_GET_ITEM(put, 4);
-        Py_INCREF(vid);
-        Py_INCREF(key);
-        Py_INCREF(timestamp);
-        PyTuple_SET_ITEM(vids, i, vid);
-        PyTuple_SET_ITEM(keys, i, key);
-        PyTuple_SET_ITEM(timestamps, i, timestamp);
     }
     return Py_BuildValue("(nnNNNNN)", start, stop, puts, vids, keys, timestamps, entries);
 fail:
@@ -124,12 +126,12 @@ fail:
     return NULL;
 }
 
-/* What a PUT of `timestamp` carrying `entry` does to `local`, the entry stored for its key: STORE it
+/* What a PUT of `timestamp` from `writer` does to `local`, the entry stored for its key: STORE it
  * (an older timestamp there), CONFLICT (the same timestamp from another writer) or NOTHING; -1 with an
  * exception set. */
 enum { NOTHING = 0, STORE = 1, CONFLICT = 2 };
 
-static int effect_on(PyObject *local, PyObject *timestamp, PyObject *entry)
+static int effect_on(PyObject *local, PyObject *timestamp, PyObject *writer)
 {
     int older = PyObject_RichCompareBool(PyTuple_GET_ITEM(local, 1), timestamp, Py_LT);
     if (older != 0)
@@ -137,7 +139,7 @@ static int effect_on(PyObject *local, PyObject *timestamp, PyObject *entry)
     int same = PyObject_RichCompareBool(PyTuple_GET_ITEM(local, 1), timestamp, Py_EQ);
     if (same <= 0)
         return same;
-    int other = PyObject_RichCompareBool(PyTuple_GET_ITEM(local, 2), PyTuple_GET_ITEM(entry, 2), Py_NE);
+    int other = PyObject_RichCompareBool(PyTuple_GET_ITEM(local, 2), writer, Py_NE);
     return other <= 0 ? other : CONFLICT;
 }
 
@@ -148,42 +150,51 @@ static int tuple_of(PyObject *value, Py_ssize_t size)
 }
 
 PyDoc_STRVAR(store_newer_doc,
-"store_newer(stored, keys, timestamps, entries) -> (stop, present_change, stored_indices)\n\n"
+"store_newer(stored, keys, timestamps, entries, entry_type=None) -> (stop, present_change, stored_indices, stored_entries)\n\n"
 "Store into `stored` (a dict of key -> Entry) each entries[i] whose PUT is newer than what\n"
 "`stored` holds for keys[i] (unknown, or an older timestamp; the very entry already held is no change),\n"
 "until the first PUT of the same timestamp from another writer (a conflict): `stop` is its index, else\n"
 "len(keys). `present_change`: how the count of present (not removed) keys changed; `stored_indices`: the\n"
-"i stored, in order.");
+"i stored, in order; `stored_entries`: what was stored for each of them. With `entry_type`, entries[i] is\n"
+"the raw PUT (kind, vid, key, value, timestamp, writer, origin_time), and what is stored for it a new\n"
+"entry_type of its last four fields (put_lane's lazy lane: only the PUTs stored are built).");
 
 static PyObject *store_newer(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
 {
-    if (nargs != 4 || !PyDict_CheckExact(args[0]) || !PyTuple_CheckExact(args[1]) || !PyTuple_CheckExact(args[2])
-        || !PyTuple_CheckExact(args[3])) {
-        PyErr_SetString(PyExc_TypeError, "store_newer(stored: dict, keys: tuple, timestamps: tuple, entries: tuple)");
+    if (nargs < 4 || nargs > 5 || !PyDict_CheckExact(args[0]) || !PyTuple_CheckExact(args[1]) || !PyTuple_CheckExact(args[2])
+        || !PyTuple_CheckExact(args[3]) || (nargs == 5 && args[4] != Py_None && !PyType_Check(args[4]))) {
+        PyErr_SetString(PyExc_TypeError, "store_newer(stored: dict, keys: tuple, timestamps: tuple, entries: tuple, entry_type: type | None = None)");
         return NULL;
     }
     PyObject *stored = args[0], *keys = args[1], *timestamps = args[2], *entries = args[3];
+    PyTypeObject *entry_type = nargs == 5 && args[4] != Py_None ? (PyTypeObject *)args[4] : NULL;
+    if (entry_type != NULL && !PyType_IsSubtype(entry_type, &PyTuple_Type)) {
+        PyErr_SetString(PyExc_TypeError, "store_newer: entry_type must be a tuple type");
+        return NULL;
+    }
     Py_ssize_t count = PyTuple_GET_SIZE(keys), i = 0, present = 0;
     if (PyTuple_GET_SIZE(timestamps) != count || PyTuple_GET_SIZE(entries) != count) {
         PyErr_SetString(PyExc_ValueError, "store_newer: keys, timestamps and entries differ in length");
         return NULL;
     }
-    PyObject *indices = PyList_New(0);
-    if (indices == NULL)
-        return NULL;
+    PyObject *indices = PyList_New(0), *made = PyList_New(0);
+    if (indices == NULL || made == NULL)
+        goto fail;
     for (; i < count; i++) {
-        PyObject *key = PyTuple_GET_ITEM(keys, i), *entry = PyTuple_GET_ITEM(entries, i);
-        if (!tuple_of(entry, 3)) {
-            PyErr_SetString(PyExc_TypeError, "store_newer: entries are (value, timestamp, writer, origin_time) tuples");
+        PyObject *key = PyTuple_GET_ITEM(keys, i), *given = PyTuple_GET_ITEM(entries, i);
+        if (entry_type != NULL ? !tuple_of(given, PUT_ITEMS) : !tuple_of(given, 3)) {
+            PyErr_SetString(PyExc_TypeError, entry_type != NULL ? "store_newer: entries are raw PUTs of 7 fields"
+                                                                : "store_newer: entries are (value, timestamp, writer, origin_time) tuples");
             goto fail;
         }
+        PyObject *writer = PyTuple_GET_ITEM(given, entry_type != NULL ? 5 : 2);
         PyObject *local = PyDict_GetItemWithError(stored, key); /* borrowed */
         int effect;
         if (local == NULL) {
             if (PyErr_Occurred())
                 goto fail;
             effect = STORE;
-        } else if (local == entry) {
+        } else if (local == given) {
             continue;
         } else {
             if (!tuple_of(local, 3)) {
@@ -192,7 +203,7 @@ static PyObject *store_newer(PyObject *module, PyObject *const *args, Py_ssize_t
             }
             /* Held while compared: a comparison may run Python code, which could replace it in `stored`. */
             Py_INCREF(local);
-            effect = effect_on(local, PyTuple_GET_ITEM(timestamps, i), entry);
+            effect = effect_on(local, PyTuple_GET_ITEM(timestamps, i), writer);
             if (effect == STORE)
                 present -= PyTuple_GET_ITEM(local, 0) != Py_None;
             Py_DECREF(local);
@@ -202,18 +213,21 @@ static PyObject *store_newer(PyObject *module, PyObject *const *args, Py_ssize_t
         if (effect == CONFLICT)
             break;
         if (effect == STORE) {
-            PyObject *index = PyLong_FromSsize_t(i);
-            if (index == NULL || PyDict_SetItem(stored, key, entry) < 0 || PyList_Append(indices, index) < 0) {
-                Py_XDECREF(index);
+            PyObject *entry = entry_type != NULL ? named_slice(entry_type, given, 3, 4) : Py_NewRef(given);
+            PyObject *index = entry == NULL ? NULL : PyLong_FromSsize_t(i);
+            int ok = index != NULL && PyDict_SetItem(stored, key, entry) == 0 && PyList_Append(indices, index) == 0
+                     && PyList_Append(made, entry) == 0;
+            Py_XDECREF(index);
+            Py_XDECREF(entry);
+            if (!ok)
                 goto fail;
-            }
-            Py_DECREF(index);
-            present += PyTuple_GET_ITEM(entry, 0) != Py_None;
+            present += PyTuple_GET_ITEM(given, entry_type != NULL ? 3 : 0) != Py_None;
         }
     }
-    return Py_BuildValue("(nnN)", i, present, indices);
+    return Py_BuildValue("(nnNN)", i, present, indices, made);
 fail:
-    Py_DECREF(indices);
+    Py_XDECREF(indices);
+    Py_XDECREF(made);
     return NULL;
 }
 
@@ -233,18 +247,21 @@ static int discard(PyObject *lanes, PyObject *lane_number, PyObject *key)
 }
 
 PyDoc_STRVAR(queue_relays_doc,
-"queue_relays(lanes, lane_of, lane, max_bytes, pack, vid, keys, indices, start, messages, encoded, entries) -> dropped\n\n"
-"Outbox.push(messages[start + i], (vid, keys[i]), encoded[start + i], entries[i]) into lane number `lane` of\n"
-"`lanes` (an Outbox's lanes and lane_of), for each i of `indices` in order; a message without its bytes\n"
-"(None) is encoded as pack((lane, *message)). Messages over `max_bytes` are not queued: `dropped` counts them.");
+"queue_relays(lanes, lane_of, lane, max_bytes, pack, vid, keys, indices, start, messages, encoded, entries, put_type=None) -> dropped\n\n"
+"Outbox.push(messages[start + i], (vid, keys[i]), encoded[start + i], entries[n]) into lane number `lane` of\n"
+"`lanes` (an Outbox's lanes and lane_of), for each i = indices[n] in order (`entries`: a list beside `indices`); a message without its bytes\n"
+"(None) is encoded as pack((lane, *message)). Messages over `max_bytes` are not queued: `dropped` counts them.\n"
+"With `put_type`, messages[start:] are raw PUTs (put_lane's lazy lane): each is queued as put_type(raw[1:]),\n"
+"encoded as pack(raw).");
 
 static PyObject *queue_relays(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
 {
-    if (nargs != 12 || !PyList_CheckExact(args[0]) || !PyDict_CheckExact(args[1]) || !PyLong_CheckExact(args[2])
+    if (nargs < 12 || nargs > 13 || !PyList_CheckExact(args[0]) || !PyDict_CheckExact(args[1]) || !PyLong_CheckExact(args[2])
         || !PyLong_CheckExact(args[3]) || !PyCallable_Check(args[4]) || !PyTuple_CheckExact(args[6]) || !PyList_CheckExact(args[7])
-        || !PyLong_CheckExact(args[8]) || !PyTuple_CheckExact(args[9]) || !PyTuple_CheckExact(args[10]) || !PyTuple_CheckExact(args[11])) {
+        || !PyLong_CheckExact(args[8]) || !PyTuple_CheckExact(args[9]) || !PyTuple_CheckExact(args[10]) || !PyList_CheckExact(args[11])
+        || (nargs == 13 && args[12] != Py_None && !PyType_Check(args[12]))) {
         PyErr_SetString(PyExc_TypeError, "queue_relays(lanes: list, lane_of: dict, lane: int, max_bytes: int, pack, vid, keys: tuple, "
-                                         "indices: list, start: int, messages: tuple, encoded: tuple, entries: tuple)");
+                                         "indices: list, start: int, messages: tuple, encoded: tuple, entries: list, put_type: type | None = None)");
         return NULL;
     }
     PyObject *lanes = args[0], *lane_of = args[1], *lane_number = args[2], *pack = args[4], *vid = args[5];
@@ -256,53 +273,73 @@ static PyObject *queue_relays(PyObject *module, PyObject *const *args, Py_ssize_
         PyErr_SetString(PyExc_ValueError, "queue_relays: no such lane, or a negative start");
         return NULL;
     }
+    PyTypeObject *put_type = nargs == 13 && args[12] != Py_None ? (PyTypeObject *)args[12] : NULL;
+    if (put_type != NULL && !PyType_IsSubtype(put_type, &PyTuple_Type)) {
+        PyErr_SetString(PyExc_TypeError, "queue_relays: put_type must be a tuple type");
+        return NULL;
+    }
     PyObject *lane = PyList_GET_ITEM(lanes, lane_index);
     Py_ssize_t dropped = 0;
     for (Py_ssize_t n = 0; n < PyList_GET_SIZE(indices); n++) {
         Py_ssize_t i = PyLong_AsSsize_t(PyList_GET_ITEM(indices, n));
         if (i == -1 && PyErr_Occurred())
             return NULL;
-        if (i < 0 || i >= PyTuple_GET_SIZE(keys) || i >= PyTuple_GET_SIZE(entries) || start + i >= PyTuple_GET_SIZE(messages)
+        if (i < 0 || i >= PyTuple_GET_SIZE(keys) || n >= PyList_GET_SIZE(entries) || start + i >= PyTuple_GET_SIZE(messages)
             || start + i >= PyTuple_GET_SIZE(encoded)) {
             PyErr_SetString(PyExc_IndexError, "queue_relays: an index past the run");
             return NULL;
         }
-        PyObject *message = PyTuple_GET_ITEM(messages, start + i), *bytes = PyTuple_GET_ITEM(encoded, start + i);
-        if (bytes == Py_None) {
+        PyObject *given = PyTuple_GET_ITEM(messages, start + i), *bytes = PyTuple_GET_ITEM(encoded, start + i), *message;
+        if (put_type != NULL) {
+            if (!tuple_of(given, PUT_ITEMS)) {
+                PyErr_SetString(PyExc_TypeError, "queue_relays: raw PUTs have 7 fields");
+                return NULL;
+            }
+            message = named_slice(put_type, given, 1, PUT_ITEMS - 1);
+        } else {
+            message = Py_NewRef(given);
+        }
+        if (message == NULL)
+            return NULL;
+        if (bytes == Py_None && put_type != NULL) {
+            bytes = PyObject_CallOneArg(pack, given); /* a raw PUT starts with its kind, the PUT lane's number */
+        } else if (bytes == Py_None) {
             if (!PyTuple_Check(message)) {
+                Py_DECREF(message);
                 PyErr_SetString(PyExc_TypeError, "queue_relays: messages are tuples");
                 return NULL;
             }
             Py_ssize_t size = PyTuple_GET_SIZE(message);
             PyObject *kind_first = PyTuple_New(size + 1);
-            if (kind_first == NULL)
-                return NULL;
-            Py_INCREF(lane_number);
-            PyTuple_SET_ITEM(kind_first, 0, lane_number);
-            for (Py_ssize_t f = 0; f < size; f++) {
-                Py_INCREF(PyTuple_GET_ITEM(message, f));
-                PyTuple_SET_ITEM(kind_first, f + 1, PyTuple_GET_ITEM(message, f));
+            if (kind_first != NULL) {
+                PyTuple_SET_ITEM(kind_first, 0, Py_NewRef(lane_number));
+                for (Py_ssize_t f = 0; f < size; f++)
+                    PyTuple_SET_ITEM(kind_first, f + 1, Py_NewRef(PyTuple_GET_ITEM(message, f)));
+                bytes = PyObject_CallOneArg(pack, kind_first);
+                Py_DECREF(kind_first);
+            } else {
+                bytes = NULL;
             }
-            bytes = PyObject_CallOneArg(pack, kind_first);
-            Py_DECREF(kind_first);
-            if (bytes == NULL)
-                return NULL;
         } else {
             Py_INCREF(bytes);
         }
-        Py_ssize_t length = PyObject_Length(bytes);
-        if (length < 0) {
-            Py_DECREF(bytes);
+        if (bytes == NULL) {
+            Py_DECREF(message);
             return NULL;
         }
-        if (length > max_bytes) {
+        Py_ssize_t length = PyObject_Length(bytes);
+        if (length < 0 || length > max_bytes) {
             Py_DECREF(bytes);
+            Py_DECREF(message);
+            if (length < 0)
+                return NULL;
             dropped++;
             continue;
         }
         PyObject *replaces = PyTuple_Pack(2, vid, PyTuple_GET_ITEM(keys, i));
-        PyObject *queued = replaces == NULL ? NULL : PyTuple_Pack(3, bytes, message, PyTuple_GET_ITEM(entries, i));
+        PyObject *queued = replaces == NULL ? NULL : PyTuple_Pack(3, bytes, message, PyList_GET_ITEM(entries, n));
         Py_DECREF(bytes);
+        Py_DECREF(message);
         if (queued == NULL) {
             Py_XDECREF(replaces);
             return NULL;

@@ -100,17 +100,18 @@ class PutRun(NamedTuple):
     Each PUT's key, its timestamp, and its entry (value, timestamp, writer, origin_time), so
     that a receiver tells the copies it already holds in bulk (`RobotRuntime._process`). In
     a packet its sender built (lockstep) the entry is the one the sender holds: one object
-    that every robot storing it shares. A decoded packet has its own (the C decoder's).
+    that every robot storing it shares. A decoded packet has its own (the C decoder's), or
+    none if decoded lazily (`decode_packet`): then `entries` is None.
     """
 
     vid: int
     start: int
     keys: tuple[int | str, ...]
     timestamps: tuple[int, ...]
-    entries: tuple[Entry, ...]
+    entries: tuple[Entry, ...] | None
 
 
-def put_runs(start: int, vids: tuple[int, ...] | list[int], keys: tuple, timestamps: tuple, entries: tuple) -> tuple[PutRun, ...]:
+def put_runs(start: int, vids: tuple[int, ...] | list[int], keys: tuple, timestamps: tuple, entries: tuple | None) -> tuple[PutRun, ...]:
     """Consecutive PUTs (at `start` of a packet's messages, given column by column) as runs of one stigmergy each."""
     if vids.count(vids[0]) == len(vids):  # the usual case: one stigmergy
         return (PutRun(vids[0], start, keys, timestamps, entries),)
@@ -118,7 +119,8 @@ def put_runs(start: int, vids: tuple[int, ...] | list[int], keys: tuple, timesta
     begin = 0
     for end in range(1, len(vids) + 1):
         if end == len(vids) or vids[end] != vids[begin]:
-            runs.append(PutRun(vids[begin], start + begin, keys[begin:end], timestamps[begin:end], entries[begin:end]))
+            runs.append(PutRun(vids[begin], start + begin, keys[begin:end], timestamps[begin:end],
+                               None if entries is None else entries[begin:end]))
             begin = end
     return tuple(runs)
 
@@ -131,7 +133,8 @@ class Packet(NamedTuple):
     # Each message's wire bytes, when the packet was built by its sender rather than decoded
     # (lockstep): a relay then sends those bytes on instead of encoding the message again.
     encoded: tuple[bytes, ...] | None = None
-    # Its PUTs, consecutive (the out-queue's PUT lane): when built by its sender, or decoded by the C speedups.
+    # Its PUTs, consecutive (the out-queue's PUT lane): when built by its sender, or decoded by the
+    # C speedups. Decoded lazily, their messages are the raw PUT arrays (decode_packet).
     puts: tuple[PutRun, ...] | None = None
 
 
@@ -237,8 +240,15 @@ def freeze(value: Any) -> Any:
     return msgpack.unpackb(packer.pack(value), **_UNPACK_OPTIONS)
 
 
-def decode_packet(data: bytes) -> Packet:
-    """Decode and validate a packet; raise MalformedPacket on anything unexpected."""
+def decode_packet(data: bytes, lazy: bool = False) -> Packet:
+    """Decode and validate a packet; raise MalformedPacket on anything unexpected.
+
+    `lazy`, for a robot that receives it (`RobotRuntime`): where the C speedups take its PUTs,
+    they are validated but not built. Each stays the array msgpack read, (kind, vid, key, value,
+    timestamp, writer, origin_time), in `messages` as in its run, whose `entries` are None;
+    the robot builds a StigPut and an Entry only for the PUTs it stores, most being copies of
+    what it holds. Without the speedups `lazy` changes nothing.
+    """
     try:
         raw = msgpack.unpackb(data, **_UNPACK_OPTIONS)
     except Exception as error:  # msgpack raises several unrelated types on bad input
@@ -252,7 +262,7 @@ def decode_packet(data: bytes) -> Packet:
         raise MalformedPacket("bad packet header")
     # The PUT lane at C speed when the speedups are built: it takes exactly the PUTs the
     # message-by-message path would, and leaves it the rest (and anything it refuses, to name).
-    lane = put_lane(messages, StigPut, Entry) if put_lane is not None else None
+    lane = None if put_lane is None else put_lane(messages, None, None) if lazy else put_lane(messages, StigPut, Entry)
     if lane is None:
         return Packet(sender, seq, float(send_time), _decode_messages(messages))
     start, stop, puts, vids, keys, timestamps, entries = lane

@@ -27,6 +27,7 @@ from swarmrt.runtime.messages import HEADER_RESERVE, KIND_OF, Kind, Message, Pac
 _LANE_OF = {kind: int(lane) for kind, lane in KIND_OF.items()}  # plain ints index the lanes fastest
 _pack = packer.pack
 _PUT_LANE = int(Kind.STIG_PUT)
+_new_tuple = tuple.__new__  # a named tuple from a tuple of exactly its fields
 _first, _second, _third, _fourth = itemgetter(0), itemgetter(1), itemgetter(2), itemgetter(3)
 # Fewer PUTs than this go without a `Packet.puts` index (tests raise it to take the one-by-one
 # path); the check of a run costs less per PUT than one by one at every length.
@@ -46,17 +47,20 @@ def _enqueue(lanes: list[dict], lane_of: dict, lane: int, replaces: Hashable, it
 
 
 def queue_relays_in_python(lanes: list[dict], lane_of: dict, lane: int, max_bytes: int, pack: Any, vid: int, keys: tuple,
-                           indices: list[int], start: int, messages: tuple, encoded: tuple, entries: tuple) -> int:
+                           indices: list[int], start: int, messages: tuple, encoded: tuple, entries: list,
+                           put_type: type | None = None) -> int:
     """`_speedups.queue_relays` in Python: `Outbox.relay`'s loop, on the outbox's lanes; returns how many were too large."""
     dropped = 0
-    for i in indices:
+    for i, entry in zip(indices, entries):
         message, data = messages[start + i], encoded[start + i]
-        if data is None:
+        if put_type is not None:  # a raw PUT, which starts with its kind (the PUT lane)
+            message, data = _new_tuple(put_type, message[1:]), pack(message) if data is None else data
+        elif data is None:
             data = pack((lane, *message))
         if len(data) > max_bytes:
             dropped += 1
             continue
-        _enqueue(lanes, lane_of, lane, (vid, keys[i]), (data, message, entries[i]))
+        _enqueue(lanes, lane_of, lane, (vid, keys[i]), (data, message, entry))
     return dropped
 
 
@@ -114,12 +118,13 @@ class Outbox:
         return len(encoded)
 
     def relay(self, vid: int, keys: tuple, indices: list[int], start: int, messages: tuple[Message, ...],
-              encoded: tuple[bytes | None, ...], entries: tuple) -> int:
-        """Queue the PUTs of stigmergy `vid` a robot stored from a received run and floods on: for each i of
-        `indices`, push(messages[start + i], (vid, keys[i]), encoded[start + i], entries[i]), in order.
-        Returns how many were over the message limit and not queued (a relay is best effort)."""
+              encoded: tuple[bytes | None, ...], entries: list, put_type: type | None = None) -> int:
+        """Queue the PUTs of stigmergy `vid` a robot stored from a received run and floods on: for each
+        i = indices[n], push(messages[start + i], (vid, keys[i]), encoded[start + i], entries[n]), in order.
+        With `put_type` (StigPut), the messages are raw PUTs (a lazy run, `decode_packet`), each pushed as
+        put_type(raw[1:]). Returns how many were over the message limit and not queued (a relay is best effort)."""
         return queue_relays(self._lanes, self._lane_of, _PUT_LANE, self.max_message_bytes, _pack, vid, keys, indices, start,
-                            messages, encoded, entries)
+                            messages, encoded, entries, put_type)
 
     def __len__(self) -> int:
         return sum(len(lane) for lane in self._lanes)

@@ -159,9 +159,9 @@ class RobotRuntime:
             self.stats["messages_dropped_oversize"] += 1
 
     def relay(self, vid: int, keys: tuple, indices: list[int], start: int, messages: tuple[Message, ...],
-              encoded: tuple[bytes | None, ...], entries: tuple) -> None:
+              encoded: tuple[bytes | None, ...], entries: list, put_type: type | None = None) -> None:
         """Queue, best effort, the PUTs a stigmergy stored from a received run (`Outbox.relay`)."""
-        dropped = self.outbox.relay(vid, keys, indices, start, messages, encoded, entries)
+        dropped = self.outbox.relay(vid, keys, indices, start, messages, encoded, entries, put_type)
         if dropped:  # a counter that never moved stays out of the stats, as with send
             self.stats["messages_dropped_oversize"] += dropped
 
@@ -195,7 +195,7 @@ class RobotRuntime:
             packet = delivery.packet
             if not isinstance(packet, Packet):
                 try:
-                    packet = decode_packet(packet)
+                    packet = decode_packet(packet, lazy=True)  # builds only the PUTs this robot stores
                 except MalformedPacket:
                     self.stats["packets_malformed"] += 1
                     continue

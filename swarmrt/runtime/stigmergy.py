@@ -30,22 +30,27 @@ if TYPE_CHECKING:
 QUERY_MEMORY_STEPS = 200
 
 
-def store_newer_in_python(stored: dict, keys: tuple, timestamps: tuple, entries: tuple) -> tuple[int, int, list[int]]:
+def store_newer_in_python(stored: dict, keys: tuple, timestamps: tuple, entries: tuple,
+                          entry_type: type | None = None) -> tuple[int, int, list[int], list]:
     """`_speedups.store_newer` in Python: store each entries[i] newer than `stored[keys[i]]`, up to the first
     conflict (same timestamp, another writer); returns (its index or len(keys), the change in the count
-    of present keys, the indices stored)."""
-    present, indices = 0, []
+    of present keys, the indices stored, the entries stored for them). With `entry_type`, entries[i] is a
+    raw PUT (a lazy lane, `decode_packet`) and what is stored for it is entry_type(its last four fields)."""
+    present, indices, made = 0, [], []
+    writer_field = 2 if entry_type is None else 5
     for i, key in enumerate(keys):
-        entry, local = entries[i], stored.get(key)
-        if local is entry:  # entries are shared along a relay chain in lockstep
+        given, local = entries[i], stored.get(key)
+        if local is given:  # entries are shared along a relay chain in lockstep
             continue
         if local is None or local[1] < timestamps[i]:
+            entry = given if entry_type is None else _new_tuple(entry_type, given[3:])
             stored[key] = entry
             present += (entry[0] is not None) - (local is not None and local[0] is not None)
             indices.append(i)
-        elif local[1] == timestamps[i] and local[2] != entry[2]:
-            return i, present, indices
-    return len(keys), present, indices
+            made.append(entry)
+        elif local[1] == timestamps[i] and local[2] != given[writer_field]:
+            return i, present, indices, made
+    return len(keys), present, indices, made
 
 
 store_newer = speedups.store_newer or store_newer_in_python
@@ -188,17 +193,29 @@ class VirtualStigmergy:
         The same as `receive_put` on each in order, in bulk: `store_newer` stores the newer
         entries from the run's keys and entries alone, and the host relays them, up to the
         first conflict (same timestamp, another writer). A conflict's rules may write other
-        keys, so from there on the run is handled one by one.
+        keys, so from there on the run is handled one by one. A lazy run (no `entries`: its
+        messages are raw PUTs) has its StigPut and Entry built for the PUTs stored only.
         """
         _vid, start, keys, timestamps, entries = run
-        stop, present_change, stored = store_newer(self.entries, keys, timestamps, entries)
+        if entries is None:  # lazy: the run's messages are raw PUTs, built here as stored
+            raw = messages[start:start + len(keys)]
+            stop, present_change, stored, stored_entries = store_newer(self.entries, keys, timestamps, raw, Entry)
+            put_type = StigPut
+        else:
+            stop, present_change, stored, stored_entries = store_newer(self.entries, keys, timestamps, entries)
+            put_type = None
         self._present += present_change
         if stored:
-            self._host.relay(self.vid, keys, stored, start, messages, encoded, entries)
-        if stop < len(keys):
-            self._conflict(keys[stop], self.entries[keys[stop]], entries[stop])
-            for j in range(stop + 1, len(keys)):
-                self.receive_put(messages[start + j], encoded[start + j], entries[j])
+            self._host.relay(self.vid, keys, stored, start, messages, encoded, stored_entries, put_type)
+        for j in range(stop, len(keys)):
+            if entries is None:
+                message, entry = _new_tuple(StigPut, raw[j][1:]), _new_tuple(Entry, raw[j][3:])
+            else:
+                message, entry = messages[start + j], entries[j]
+            if j == stop:
+                self._conflict(keys[j], self.entries[keys[j]], entry)
+            else:
+                self.receive_put(message, encoded[start + j], entry)
 
     def receive_query(self, message: StigQuery) -> None:
         remote = Entry._make(message[2:6])
