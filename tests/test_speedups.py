@@ -172,6 +172,69 @@ def test_a_well_formed_packet_takes_the_c_lane():
     assert packet.puts is not None and [(run.vid, run.start, run.keys) for run in packet.puts] == [(1, 1, (0, 1, 2, 3, 4))]
 
 
+# Anything msgpack carries, to check the C scanner's sizes of every type: nested arrays and maps,
+# strings and bins of every length class, ext types, single floats (Packer(use_single_float=True)).
+msgpack_values = st.recursive(
+    st.one_of(st.none(), st.booleans(), wire_ints, st.floats(allow_nan=False, width=32), st.text(max_size=40),
+              st.binary(max_size=300), st.builds(msgpack.ExtType, st.integers(0, 127), st.binary(max_size=20))),
+    lambda inner: st.one_of(st.lists(inner, max_size=20), st.dictionaries(st.integers(-3, 300) | st.text(max_size=3), inner, max_size=17)),
+    max_leaves=30,
+)
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(msgpack_values, max_size=20), st.booleans(), st.booleans())
+def test_message_bytes_slices_each_message_as_it_was_encoded(values, single_float, bin_type):
+    packer = msgpack.Packer(use_single_float=single_float, use_bin_type=bin_type)
+    data = packer.pack([VERSION, 3, 0, 0.5, values])
+    slices = speedups.message_bytes(data)
+    assert len(slices) == len(values)
+    assert [slices[i] for i in range(len(values))] == [packer.pack(value) for value in values]
+    with pytest.raises(IndexError):
+        slices[len(values)]
+    # Cut short, or with bytes after it, it is not a packet: no slices.
+    assert {speedups.message_bytes(data[:cut]) for cut in range(len(data))} == {None}
+    assert speedups.message_bytes(data + b"\xc0") is None
+
+
+def test_message_bytes_reads_the_long_forms_and_refuses_what_is_not_a_packet():
+    long_forms = ["s" * 70_000, b"b" * 70_000, list(range(70_000)), {i: i for i in range(70_000)}, msgpack.ExtType(1, b"e" * 300)]
+    slices = speedups.message_bytes(msgpack.packb([VERSION, 3, 0, 0.5, long_forms], use_bin_type=True))
+    assert [slices[i] for i in range(len(long_forms))] == [msgpack.packb(v, use_bin_type=True) for v in long_forms]
+    for not_a_packet in [b"", msgpack.packb([1, 2, 3, 4]), msgpack.packb([1, 2, 3, 4, 5]), msgpack.packb({"a": 1}),
+                         b"\x95\x01\x03\x00\xc1\x90", b"\x95\x01\x03\x00\x00\xdd\xff\xff\xff\xff"]:
+        assert speedups.message_bytes(not_a_packet) is None
+    with pytest.raises(TypeError):
+        speedups.message_bytes(bytearray(msgpack.packb([VERSION, 3, 0, 0.5, []])))
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.binary(max_size=60))
+def test_message_bytes_of_any_bytes_is_none_or_what_msgpack_reads(data):
+    slices = speedups.message_bytes(data)
+    if slices is None:
+        return
+    raw = msgpack.unpackb(data, strict_map_key=False, raw=True)  # the scanner found a whole packet: msgpack reads one
+    assert len(raw) == 5 and len(slices) == len(raw[4])
+    assert [msgpack.unpackb(slices[i], strict_map_key=False, raw=True) for i in range(len(slices))] == list(raw[4])
+
+
+def test_a_decoded_packet_relays_its_puts_as_they_came(tmp_path: Path):
+    from runtime_harness import Probe, delivery
+
+    # A PUT whose timestamp is spelled as a uint64 (0xcf), longer than this runtime would write it.
+    put = b"\x97\x02\x01\xa1k\xa1v\xcf" + (2).to_bytes(8, "big") + b"\x09\xcb" + (0).to_bytes(8, "big")
+    data = b"\x95\x01\x09\x00\xcb" + (0).to_bytes(8, "big") + b"\x91" + put
+    assert msgpack.unpackb(data)[4] == [[2, 1, "k", "v", 2, 9, 0.0]]
+    probe = Probe(tmp_path, robot_id=5)
+    sent = probe.runtime.step(0.0, [delivery(9, data)], {})[0]
+    assert sent.endswith(put) and probe.runtime.sent.encoded == (put,)
+    with speedups.python_path():  # the Python path encodes the relay again, in this runtime's spelling
+        probe = Probe(tmp_path, robot_id=5)
+        sent = probe.runtime.step(0.0, [delivery(9, data)], {})[0]
+    assert not sent.endswith(put) and sent.endswith(messages.packer.pack((2, 1, "k", "v", 2, 9, 0.0)))
+
+
 entries_dicts = st.dictionaries(st.integers(0, 6), st.builds(Entry, st.none(), st.integers(0, 4), st.integers(0, 2), st.just(0.0)), max_size=6)
 
 
@@ -196,16 +259,18 @@ def test_store_newer_is_the_python_scan(stored, heard):
     assert in_c == in_python and all(in_c[k] is in_python[k] for k in in_c)  # the very entries stored
     stop, _, stored_indices, stored_entries = result
     assert all(i < stop for i in stored_indices) and stored_indices == sorted(set(stored_indices))
-    assert all(entry is entries[i] for i, entry in zip(stored_indices, stored_entries))
+    assert stored_entries is entries
     # The same PUTs as raw arrays (a lazy lane) store equal entries, built only for those stored.
     raw = tuple((int(Kind.STIG_PUT), 1, key, *entry) for key, entry in zip(keys, entries))
     lazy_c, lazy_python = dict(stored), dict(stored)
     lazy = speedups.store_newer(lazy_c, keys, timestamps, raw, Entry)
     assert lazy == stigmergy.store_newer_in_python(lazy_python, keys, timestamps, raw, Entry)
-    assert lazy_c == lazy_python and all(type(entry) is Entry for entry in lazy[3])
+    assert lazy_c == lazy_python and len(lazy[3]) == len(keys)
+    assert [i for i, entry in enumerate(lazy[3]) if entry is not None] == lazy[2]  # built only where stored
+    assert all(type(lazy[3][i]) is Entry for i in lazy[2]) and all(lazy_c[keys[i]] is lazy[3][i] for i in lazy[2][-1:])
     same = [i for i, (k, entry) in enumerate(zip(keys, entries)) if stored.get(k) is entry]
     if not same:  # an entry already held, the very object, is skipped; a raw PUT never is one
-        assert lazy == result and lazy_c == in_c
+        assert lazy[:3] == result[:3] and lazy_c == in_c and all(lazy[3][i] == entries[i] for i in lazy[2])
 
 
 def test_store_newer_stops_at_a_conflict_and_counts_present_keys():
@@ -214,8 +279,8 @@ def test_store_newer_stops_at_a_conflict_and_counts_present_keys():
     for store_newer in (speedups.store_newer, stigmergy.store_newer_in_python):
         held = dict(stored)
         # "a" removed by a newer PUT (one present key fewer), "c" new (one more), "b" a conflict: stop there.
-        assert store_newer(held, ("a", "c", "b", "d"), (3, 1, 1, 1), (newer_removal, after, conflict, after)) == (
-            2, 0, [0, 1], [newer_removal, after])
+        heard = (newer_removal, after, conflict, after)
+        assert store_newer(held, ("a", "c", "b", "d"), (3, 1, 1, 1), heard) == (2, 0, [0, 1], heard)
         assert held == {"a": newer_removal, "b": stored["b"], "c": after}
 
 
@@ -230,7 +295,7 @@ def test_queue_relays_is_the_python_loop(relayed, waiting, max_bytes):
     keys = tuple(key for key, _, _ in relayed)
     messages = tuple(StigPut(1, key, value, 1, 0, 0.0) for key, value, _ in relayed)
     encoded = tuple(value if has_bytes else None for _, value, has_bytes in relayed)
-    entries = [Entry(value, 1, 0, 0.0) for _, value, _ in relayed]
+    entries = tuple(Entry(value, 1, 0, 0.0) for _, value, _ in relayed)
     indices = list(range(len(relayed)))
     raw = tuple((int(Kind.STIG_PUT), *message) for message in messages)
 
@@ -243,10 +308,10 @@ def test_queue_relays_is_the_python_loop(relayed, waiting, max_bytes):
 
     results = []
     for queue_relays in (speedups.queue_relays, outbox.queue_relays_in_python):
-        for given, put_type in ((messages, None), (raw, StigPut)):  # built, or raw PUTs (a lazy lane)
+        for heard, put_type in ((messages, None), (raw, StigPut)):  # built, or raw PUTs (a lazy lane)
             lanes, lane_of = queued()
             dropped = queue_relays(lanes, lane_of, int(Kind.STIG_PUT), max_bytes, outbox._pack, 1, keys,
-                                   indices, 0, given, encoded, entries, put_type)
+                                   indices, 0, heard, encoded, entries, put_type)
             results.append((dropped, [list(lane.items()) for lane in lanes], lane_of))
     assert results[0] == results[1] == results[2] == results[3]
     assert all(type(message) is StigPut for lane in results[1][1] for _, (_, message, _) in lane if message is not None)
@@ -333,14 +398,18 @@ def test_the_c_functions_hold_no_reference_they_do_not_hand_back():
         lanes, lane_of = [{}, {}, {(1, key): b""}], {(1, key): 2}
         put = StigPut(1, key, value, 4, 2, 0.5)
         speedups.queue_relays(lanes, lane_of, 1, 100, outbox._pack, 1, (key, key), indices, 0, (put, put), (None, b"x"), made)
-        speedups.queue_relays(lanes, lane_of, 1, 0, outbox._pack, 1, (key,), [0], 0, (put,), (b"x",), [None])  # dropped
-        speedups.queue_relays([{}, {}, {}], {}, 2, 100, outbox._pack, 1, (key,), [0], 0, (good,), (b"x",), [None], StigPut)
+        speedups.queue_relays(lanes, lane_of, 1, 0, outbox._pack, 1, (key,), [0], 0, (put,), (b"x",), (None,))  # dropped
+        speedups.queue_relays([{}, {}, {}], {}, 2, 100, outbox._pack, 1, (key,), [0], 0, (good,), (b"x",), (None,), StigPut)
         try:  # `value` cannot be encoded: the error leaves no reference behind (nor the traceback, dropped here)
-            speedups.queue_relays([{}, {}, {}], {}, 2, 100, outbox._pack, 1, (key,), [0], 0, (good,), (None,), [None], StigPut)
+            speedups.queue_relays([{}, {}, {}], {}, 2, 100, outbox._pack, 1, (key,), [0], 0, (good,), (None,), (None,), StigPut)
             raise AssertionError("an object() was encoded")
         except messages.UnsendableValue:
             pass
         speedups.put_lane(raws[0], None, None)
+        slices = speedups.message_bytes(messages.packer.pack([VERSION, 3, 0, 0.5, [key, [key, key]]]))
+        slices[0], slices[1]
+        speedups.queue_relays([{}, {}, {}], {}, 2, 100, outbox._pack, 1, (key,), [0], 0, (good,), slices, (None,), StigPut)
+        del slices
         speedups.take_fitting(lanes[1], 3)  # takes one of the two
         speedups.take_fitting(lanes[1], 100)
         speedups.put_columns([(b"x", put, Entry(value, 4, 2, 0.5))]), speedups.put_columns([(b"x", put, None)])

@@ -155,9 +155,11 @@ PyDoc_STRVAR(store_newer_doc,
 "`stored` holds for keys[i] (unknown, or an older timestamp; the very entry already held is no change),\n"
 "until the first PUT of the same timestamp from another writer (a conflict): `stop` is its index, else\n"
 "len(keys). `present_change`: how the count of present (not removed) keys changed; `stored_indices`: the\n"
-"i stored, in order; `stored_entries`: what was stored for each of them. With `entry_type`, entries[i] is\n"
-"the raw PUT (kind, vid, key, value, timestamp, writer, origin_time), and what is stored for it a new\n"
-"entry_type of its last four fields (put_lane's lazy lane: only the PUTs stored are built).");
+"i stored, in order; `stored_entries`: what was stored, by index (stored_entries[i] for each i stored).\n"
+"That is `entries` itself, unless `entry_type` is given: then entries[i] is a raw PUT (kind, vid, key,\n"
+"value, timestamp, writer, origin_time), what is stored for it a new entry_type of its last four fields\n"
+"(put_lane's lazy lane: only the PUTs stored are built), and `stored_entries` a new tuple holding those\n"
+"at their indices and None elsewhere.");
 
 static PyObject *store_newer(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
 {
@@ -177,9 +179,12 @@ static PyObject *store_newer(PyObject *module, PyObject *const *args, Py_ssize_t
         PyErr_SetString(PyExc_ValueError, "store_newer: keys, timestamps and entries differ in length");
         return NULL;
     }
-    PyObject *indices = PyList_New(0), *made = PyList_New(0);
+    PyObject *indices = PyList_New(0), *made = entry_type != NULL ? PyTuple_New(count) : Py_NewRef(entries);
     if (indices == NULL || made == NULL)
         goto fail;
+    if (entry_type != NULL)
+        for (Py_ssize_t j = 0; j < count; j++)
+            PyTuple_SET_ITEM(made, j, Py_NewRef(Py_None));
     for (; i < count; i++) {
         PyObject *key = PyTuple_GET_ITEM(keys, i), *given = PyTuple_GET_ITEM(entries, i);
         if (entry_type != NULL ? !tuple_of(given, PUT_ITEMS) : !tuple_of(given, 3)) {
@@ -215,12 +220,18 @@ static PyObject *store_newer(PyObject *module, PyObject *const *args, Py_ssize_t
         if (effect == STORE) {
             PyObject *entry = entry_type != NULL ? named_slice(entry_type, given, 3, 4) : Py_NewRef(given);
             PyObject *index = entry == NULL ? NULL : PyLong_FromSsize_t(i);
-            int ok = index != NULL && PyDict_SetItem(stored, key, entry) == 0 && PyList_Append(indices, index) == 0
-                     && PyList_Append(made, entry) == 0;
+            int ok = index != NULL && PyDict_SetItem(stored, key, entry) == 0 && PyList_Append(indices, index) == 0;
             Py_XDECREF(index);
-            Py_XDECREF(entry);
-            if (!ok)
+            if (!ok) {
+                Py_XDECREF(entry);
                 goto fail;
+            }
+            if (entry_type != NULL) {
+                Py_DECREF(PyTuple_GET_ITEM(made, i));
+                PyTuple_SET_ITEM(made, i, entry); /* the tuple takes this reference */
+            } else {
+                Py_DECREF(entry);
+            }
             present += PyTuple_GET_ITEM(given, entry_type != NULL ? 3 : 0) != Py_None;
         }
     }
@@ -248,8 +259,8 @@ static int discard(PyObject *lanes, PyObject *lane_number, PyObject *key)
 
 PyDoc_STRVAR(queue_relays_doc,
 "queue_relays(lanes, lane_of, lane, max_bytes, pack, vid, keys, indices, start, messages, encoded, entries, put_type=None) -> dropped\n\n"
-"Outbox.push(messages[start + i], (vid, keys[i]), encoded[start + i], entries[n]) into lane number `lane` of\n"
-"`lanes` (an Outbox's lanes and lane_of), for each i = indices[n] in order (`entries`: a list beside `indices`); a message without its bytes\n"
+"Outbox.push(messages[start + i], (vid, keys[i]), encoded[start + i], entries[i]) into lane number `lane` of\n"
+"`lanes` (an Outbox's lanes and lane_of), for each i of `indices` in order; a message without its bytes\n"
 "(None) is encoded as pack((lane, *message)). Messages over `max_bytes` are not queued: `dropped` counts them.\n"
 "With `put_type`, messages[start:] are raw PUTs (put_lane's lazy lane): each is queued as put_type(raw[1:]),\n"
 "encoded as pack(raw).");
@@ -258,10 +269,10 @@ static PyObject *queue_relays(PyObject *module, PyObject *const *args, Py_ssize_
 {
     if (nargs < 12 || nargs > 13 || !PyList_CheckExact(args[0]) || !PyDict_CheckExact(args[1]) || !PyLong_CheckExact(args[2])
         || !PyLong_CheckExact(args[3]) || !PyCallable_Check(args[4]) || !PyTuple_CheckExact(args[6]) || !PyList_CheckExact(args[7])
-        || !PyLong_CheckExact(args[8]) || !PyTuple_CheckExact(args[9]) || !PyTuple_CheckExact(args[10]) || !PyList_CheckExact(args[11])
+        || !PyLong_CheckExact(args[8]) || !PyTuple_CheckExact(args[9]) || !PySequence_Check(args[10]) || !PyTuple_CheckExact(args[11])
         || (nargs == 13 && args[12] != Py_None && !PyType_Check(args[12]))) {
         PyErr_SetString(PyExc_TypeError, "queue_relays(lanes: list, lane_of: dict, lane: int, max_bytes: int, pack, vid, keys: tuple, "
-                                         "indices: list, start: int, messages: tuple, encoded: tuple, entries: list, put_type: type | None = None)");
+                                         "indices: list, start: int, messages: tuple, encoded: sequence, entries: tuple, put_type: type | None = None)");
         return NULL;
     }
     PyObject *lanes = args[0], *lane_of = args[1], *lane_number = args[2], *pack = args[4], *vid = args[5];
@@ -278,37 +289,44 @@ static PyObject *queue_relays(PyObject *module, PyObject *const *args, Py_ssize_
         PyErr_SetString(PyExc_TypeError, "queue_relays: put_type must be a tuple type");
         return NULL;
     }
+    /* `encoded`: a tuple, or a decoded packet's MessageBytes (any sequence) */
+    Py_ssize_t encoded_size = PyTuple_CheckExact(encoded) ? PyTuple_GET_SIZE(encoded) : PySequence_Size(encoded);
+    if (encoded_size < 0)
+        return NULL;
     PyObject *lane = PyList_GET_ITEM(lanes, lane_index);
     Py_ssize_t dropped = 0;
     for (Py_ssize_t n = 0; n < PyList_GET_SIZE(indices); n++) {
         Py_ssize_t i = PyLong_AsSsize_t(PyList_GET_ITEM(indices, n));
         if (i == -1 && PyErr_Occurred())
             return NULL;
-        if (i < 0 || i >= PyTuple_GET_SIZE(keys) || n >= PyList_GET_SIZE(entries) || start + i >= PyTuple_GET_SIZE(messages)
-            || start + i >= PyTuple_GET_SIZE(encoded)) {
+        if (i < 0 || i >= PyTuple_GET_SIZE(keys) || i >= PyTuple_GET_SIZE(entries) || start + i >= PyTuple_GET_SIZE(messages)
+            || start + i >= encoded_size) {
             PyErr_SetString(PyExc_IndexError, "queue_relays: an index past the run");
             return NULL;
         }
-        PyObject *given = PyTuple_GET_ITEM(messages, start + i), *bytes = PyTuple_GET_ITEM(encoded, start + i), *message;
-        if (put_type != NULL) {
-            if (!tuple_of(given, PUT_ITEMS)) {
-                PyErr_SetString(PyExc_TypeError, "queue_relays: raw PUTs have 7 fields");
-                return NULL;
-            }
-            message = named_slice(put_type, given, 1, PUT_ITEMS - 1);
-        } else {
-            message = Py_NewRef(given);
-        }
-        if (message == NULL)
+        PyObject *given = PyTuple_GET_ITEM(messages, start + i), *message;
+        PyObject *bytes = PyTuple_CheckExact(encoded) ? Py_NewRef(PyTuple_GET_ITEM(encoded, start + i)) : PySequence_GetItem(encoded, start + i);
+        if (bytes == NULL)
             return NULL;
-        if (bytes == Py_None && put_type != NULL) {
+        if (bytes == Py_None) /* no bytes came with it: encoded below */
+            Py_CLEAR(bytes);
+        if (put_type != NULL && !tuple_of(given, PUT_ITEMS)) {
+            Py_XDECREF(bytes);
+            PyErr_SetString(PyExc_TypeError, "queue_relays: raw PUTs have 7 fields");
+            return NULL;
+        }
+        if (put_type == NULL && bytes == NULL && !PyTuple_Check(given)) {
+            PyErr_SetString(PyExc_TypeError, "queue_relays: messages are tuples");
+            return NULL;
+        }
+        message = put_type != NULL ? named_slice(put_type, given, 1, PUT_ITEMS - 1) : Py_NewRef(given);
+        if (message == NULL) {
+            Py_XDECREF(bytes);
+            return NULL;
+        }
+        if (bytes == NULL && put_type != NULL) {
             bytes = PyObject_CallOneArg(pack, given); /* a raw PUT starts with its kind, the PUT lane's number */
-        } else if (bytes == Py_None) {
-            if (!PyTuple_Check(message)) {
-                Py_DECREF(message);
-                PyErr_SetString(PyExc_TypeError, "queue_relays: messages are tuples");
-                return NULL;
-            }
+        } else if (bytes == NULL) {
             Py_ssize_t size = PyTuple_GET_SIZE(message);
             PyObject *kind_first = PyTuple_New(size + 1);
             if (kind_first != NULL) {
@@ -317,11 +335,7 @@ static PyObject *queue_relays(PyObject *module, PyObject *const *args, Py_ssize_
                     PyTuple_SET_ITEM(kind_first, f + 1, Py_NewRef(PyTuple_GET_ITEM(message, f)));
                 bytes = PyObject_CallOneArg(pack, kind_first);
                 Py_DECREF(kind_first);
-            } else {
-                bytes = NULL;
             }
-        } else {
-            Py_INCREF(bytes);
         }
         if (bytes == NULL) {
             Py_DECREF(message);
@@ -337,7 +351,7 @@ static PyObject *queue_relays(PyObject *module, PyObject *const *args, Py_ssize_
             continue;
         }
         PyObject *replaces = PyTuple_Pack(2, vid, PyTuple_GET_ITEM(keys, i));
-        PyObject *queued = replaces == NULL ? NULL : PyTuple_Pack(3, bytes, message, PyList_GET_ITEM(entries, n));
+        PyObject *queued = replaces == NULL ? NULL : PyTuple_Pack(3, bytes, message, PyTuple_GET_ITEM(entries, i));
         Py_DECREF(bytes);
         Py_DECREF(message);
         if (queued == NULL) {
@@ -453,6 +467,160 @@ static PyObject *put_columns(PyObject *module, PyObject *const *args, Py_ssize_t
     }
     return Py_BuildValue("(NNNN)", columns[0], columns[1], columns[2], columns[3]);
 }
+
+/* -- MessageBytes: each message's wire bytes, sliced from a decoded packet ---------------- */
+
+/* Read a `width`-byte big-endian length at *pos (moved past it); -1 if the buffer ends first. */
+static int read_length(const unsigned char *buf, Py_ssize_t *pos, Py_ssize_t end, int width, Py_ssize_t *length)
+{
+    if (end - *pos < width)
+        return -1;
+    Py_ssize_t value = 0;
+    for (int i = 0; i < width; i++)
+        value = (value << 8) | buf[*pos + i];
+    *pos += width;
+    *length = value;
+    return 0;
+}
+
+/* The position after `count` msgpack objects starting at `pos`; -1 if they do not end within `end`. */
+static Py_ssize_t skip_objects(const unsigned char *buf, Py_ssize_t pos, Py_ssize_t end, Py_ssize_t count)
+{
+    /* Fixed payload sizes of 0xc0..0xdf (after the type byte); -1 marks the types whose size is read. */
+    static const signed char payload[32] = {0, -1, 0, 0, -1, -1, -1, -1, -1, -1, 4, 8, 1, 2, 4, 8,
+                                            1, 2, 4, 8, 2, 3, 5, 9, 17, -1, -1, -1, -1, -1, -1, -1};
+    while (count > 0) {
+        if (pos >= end || count > end - pos) /* every object takes at least a byte */
+            return -1;
+        unsigned char type = buf[pos++];
+        count--;
+        Py_ssize_t size = 0, length = 0;
+        if (type <= 0x7f || type >= 0xe0) { /* positive or negative fixint */
+            continue;
+        } else if (type <= 0x8f) {
+            count += 2 * (Py_ssize_t)(type & 0x0f);
+            continue;
+        } else if (type <= 0x9f) {
+            count += type & 0x0f;
+            continue;
+        } else if (type <= 0xbf) {
+            size = type & 0x1f;
+        } else if (payload[type - 0xc0] >= 0) {
+            size = payload[type - 0xc0];
+        } else {
+            switch (type) {
+            case 0xc4: case 0xd9: if (read_length(buf, &pos, end, 1, &size) < 0) return -1; break; /* bin8, str8 */
+            case 0xc5: case 0xda: if (read_length(buf, &pos, end, 2, &size) < 0) return -1; break; /* bin16, str16 */
+            case 0xc6: case 0xdb: if (read_length(buf, &pos, end, 4, &size) < 0) return -1; break; /* bin32, str32 */
+            case 0xc7: if (read_length(buf, &pos, end, 1, &size) < 0) return -1; size++; break; /* ext8: + its type byte */
+            case 0xc8: if (read_length(buf, &pos, end, 2, &size) < 0) return -1; size++; break;
+            case 0xc9: if (read_length(buf, &pos, end, 4, &size) < 0) return -1; size++; break;
+            case 0xdc: if (read_length(buf, &pos, end, 2, &length) < 0) return -1; count += length; break; /* array16 */
+            case 0xdd: if (read_length(buf, &pos, end, 4, &length) < 0) return -1; count += length; break;
+            case 0xde: if (read_length(buf, &pos, end, 2, &length) < 0) return -1; count += 2 * length; break; /* map16 */
+            case 0xdf: if (read_length(buf, &pos, end, 4, &length) < 0) return -1; count += 2 * length; break;
+            default: return -1; /* 0xc1: never used */
+            }
+        }
+        if (size > end - pos)
+            return -1;
+        pos += size;
+    }
+    return pos;
+}
+
+/* Read an array header at *pos (moved past it) into *items; -1 if there is none. */
+static int read_array_header(const unsigned char *buf, Py_ssize_t *pos, Py_ssize_t end, Py_ssize_t *items)
+{
+    if (*pos >= end)
+        return -1;
+    unsigned char type = buf[(*pos)++];
+    if (type >= 0x90 && type <= 0x9f) {
+        *items = type & 0x0f;
+        return 0;
+    }
+    if (type == 0xdc || type == 0xdd)
+        return read_length(buf, pos, end, type == 0xdc ? 2 : 4, items);
+    return -1;
+}
+
+typedef struct {
+    PyObject_VAR_HEAD      /* ob_size: the number of messages */
+    PyObject *data;        /* the packet's bytes */
+    Py_ssize_t offsets[1]; /* ob_size + 1 offsets into data: message i is data[offsets[i]:offsets[i + 1]] */
+} MessageBytes;
+
+static PyTypeObject MessageBytesType;
+
+PyDoc_STRVAR(message_bytes_doc,
+"message_bytes(packet) -> MessageBytes | None\n\n"
+"Each message's wire bytes in `packet` (the msgpack array [version, sender, seq, send_time, messages]), as\n"
+"a sequence whose item i is a new bytes slice of message i, made only when asked for; None if `packet` is\n"
+"not such an array, exactly. For a packet that decoded: its relays are sent on as they came.");
+
+static PyObject *message_bytes(PyObject *module, PyObject *data)
+{
+    if (!PyBytes_CheckExact(data)) {
+        PyErr_SetString(PyExc_TypeError, "message_bytes(packet: bytes)");
+        return NULL;
+    }
+    const unsigned char *buf = (const unsigned char *)PyBytes_AS_STRING(data);
+    Py_ssize_t end = PyBytes_GET_SIZE(data), pos = 0, items = 0, count = 0;
+    if (read_array_header(buf, &pos, end, &items) < 0 || items != 5 || (pos = skip_objects(buf, pos, end, 4)) < 0
+        || read_array_header(buf, &pos, end, &count) < 0 || count > end - pos)
+        Py_RETURN_NONE;
+    MessageBytes *slices = PyObject_NewVar(MessageBytes, &MessageBytesType, count + 1);
+    if (slices == NULL)
+        return NULL;
+    Py_SET_SIZE(slices, count);
+    slices->data = Py_NewRef(data);
+    for (Py_ssize_t i = 0; i < count && pos >= 0; i++) {
+        slices->offsets[i] = pos;
+        pos = skip_objects(buf, pos, end, 1);
+    }
+    if (pos != end) { /* a message ran past the end, or bytes follow the array */
+        Py_DECREF(slices);
+        Py_RETURN_NONE;
+    }
+    slices->offsets[count] = end;
+    return (PyObject *)slices;
+}
+
+static Py_ssize_t message_bytes_length(MessageBytes *slices)
+{
+    return Py_SIZE(slices);
+}
+
+static PyObject *message_bytes_item(MessageBytes *slices, Py_ssize_t i)
+{
+    if (i < 0 || i >= Py_SIZE(slices)) {
+        PyErr_SetString(PyExc_IndexError, "MessageBytes index out of range");
+        return NULL;
+    }
+    return PyBytes_FromStringAndSize(PyBytes_AS_STRING(slices->data) + slices->offsets[i], slices->offsets[i + 1] - slices->offsets[i]);
+}
+
+static void message_bytes_dealloc(MessageBytes *slices)
+{
+    Py_DECREF(slices->data);
+    PyObject_Free(slices);
+}
+
+static PySequenceMethods message_bytes_sequence = {
+    .sq_length = (lenfunc)message_bytes_length,
+    .sq_item = (ssizeargfunc)message_bytes_item,
+};
+
+static PyTypeObject MessageBytesType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "swarmrt.runtime._speedups.MessageBytes",
+    .tp_basicsize = offsetof(MessageBytes, offsets),
+    .tp_itemsize = sizeof(Py_ssize_t),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "A decoded packet's messages' wire bytes, sliced when asked for (message_bytes).",
+    .tp_as_sequence = &message_bytes_sequence,
+    .tp_dealloc = (destructor)message_bytes_dealloc,
+};
 
 /* -- EntryReader: VirtualStigmergy.entry at C speed ------------------------------------- */
 
@@ -579,6 +747,7 @@ static PyMethodDef methods[] = {
     {"queue_relays", (PyCFunction)(void (*)(void))queue_relays, METH_FASTCALL, queue_relays_doc},
     {"take_fitting", (PyCFunction)(void (*)(void))take_fitting, METH_FASTCALL, take_fitting_doc},
     {"put_columns", (PyCFunction)(void (*)(void))put_columns, METH_FASTCALL, put_columns_doc},
+    {"message_bytes", (PyCFunction)message_bytes, METH_O, message_bytes_doc},
     {NULL, NULL, 0, NULL},
 };
 
@@ -593,7 +762,7 @@ static struct PyModuleDef speedups = {
 PyMODINIT_FUNC PyInit__speedups(void)
 {
     time_name = PyUnicode_InternFromString("time");
-    if (time_name == NULL || PyType_Ready(&EntryReaderType) < 0)
+    if (time_name == NULL || PyType_Ready(&EntryReaderType) < 0 || PyType_Ready(&MessageBytesType) < 0)
         return NULL;
     PyObject *module = PyModule_Create(&speedups);
     if (module == NULL)

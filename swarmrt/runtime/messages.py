@@ -14,12 +14,13 @@ from __future__ import annotations
 
 from enum import IntEnum
 from types import MappingProxyType
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import msgpack
 import numpy as np
 
-from swarmrt.runtime.speedups import put_lane
+from swarmrt.runtime.speedups import message_bytes, put_lane
 
 VERSION = 1
 # Upper bound of a packet's header and message-array prefix (array headers,
@@ -130,9 +131,10 @@ class Packet(NamedTuple):
     seq: int
     send_time: float
     messages: tuple[Message, ...]
-    # Each message's wire bytes, when the packet was built by its sender rather than decoded
-    # (lockstep): a relay then sends those bytes on instead of encoding the message again.
-    encoded: tuple[bytes, ...] | None = None
+    # Each message's wire bytes: when the packet was built by its sender (lockstep), or sliced
+    # from the bytes it was decoded from (the C speedups' MessageBytes, a sequence); a relay
+    # then sends those bytes on instead of encoding the message again.
+    encoded: Sequence[bytes] | None = None
     # Its PUTs, consecutive (the out-queue's PUT lane): when built by its sender, or decoded by the
     # C speedups. Decoded lazily, their messages are the raw PUT arrays (decode_packet).
     puts: tuple[PutRun, ...] | None = None
@@ -268,7 +270,8 @@ def decode_packet(data: bytes, lazy: bool = False) -> Packet:
     start, stop, puts, vids, keys, timestamps, entries = lane
     if stop - start < len(messages):
         puts = _decode_messages(messages[:start]) + puts + _decode_messages(messages[stop:])
-    return Packet(sender, seq, float(send_time), puts, None, put_runs(start, vids, keys, timestamps, entries))
+    encoded = message_bytes(data) if type(data) is bytes else None  # relays go on as they came
+    return Packet(sender, seq, float(send_time), puts, encoded, put_runs(start, vids, keys, timestamps, entries))
 
 
 def _decode_messages(raw_messages: tuple) -> tuple[Message, ...]:

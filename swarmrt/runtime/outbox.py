@@ -47,11 +47,11 @@ def _enqueue(lanes: list[dict], lane_of: dict, lane: int, replaces: Hashable, it
 
 
 def queue_relays_in_python(lanes: list[dict], lane_of: dict, lane: int, max_bytes: int, pack: Any, vid: int, keys: tuple,
-                           indices: list[int], start: int, messages: tuple, encoded: tuple, entries: list,
+                           indices: list[int], start: int, messages: tuple, encoded: tuple, entries: tuple,
                            put_type: type | None = None) -> int:
     """`_speedups.queue_relays` in Python: `Outbox.relay`'s loop, on the outbox's lanes; returns how many were too large."""
     dropped = 0
-    for i, entry in zip(indices, entries):
+    for i in indices:
         message, data = messages[start + i], encoded[start + i]
         if put_type is not None:  # a raw PUT, which starts with its kind (the PUT lane)
             message, data = _new_tuple(put_type, message[1:]), pack(message) if data is None else data
@@ -60,7 +60,7 @@ def queue_relays_in_python(lanes: list[dict], lane_of: dict, lane: int, max_byte
         if len(data) > max_bytes:
             dropped += 1
             continue
-        _enqueue(lanes, lane_of, lane, (vid, keys[i]), (data, message, entry))
+        _enqueue(lanes, lane_of, lane, (vid, keys[i]), (data, message, entries[i]))
     return dropped
 
 
@@ -118,9 +118,9 @@ class Outbox:
         return len(encoded)
 
     def relay(self, vid: int, keys: tuple, indices: list[int], start: int, messages: tuple[Message, ...],
-              encoded: tuple[bytes | None, ...], entries: list, put_type: type | None = None) -> int:
-        """Queue the PUTs of stigmergy `vid` a robot stored from a received run and floods on: for each
-        i = indices[n], push(messages[start + i], (vid, keys[i]), encoded[start + i], entries[n]), in order.
+              encoded: tuple[bytes | None, ...], entries: tuple, put_type: type | None = None) -> int:
+        """Queue the PUTs of stigmergy `vid` a robot stored from a received run and floods on: for each i of
+        `indices`, push(messages[start + i], (vid, keys[i]), encoded[start + i], entries[i]), in order.
         With `put_type` (StigPut), the messages are raw PUTs (a lazy run, `decode_packet`), each pushed as
         put_type(raw[1:]). Returns how many were over the message limit and not queued (a relay is best effort)."""
         return queue_relays(self._lanes, self._lane_of, _PUT_LANE, self.max_message_bytes, _pack, vid, keys, indices, start,

@@ -159,7 +159,7 @@ class RobotRuntime:
             self.stats["messages_dropped_oversize"] += 1
 
     def relay(self, vid: int, keys: tuple, indices: list[int], start: int, messages: tuple[Message, ...],
-              encoded: tuple[bytes | None, ...], entries: list, put_type: type | None = None) -> None:
+              encoded: tuple[bytes | None, ...], entries: tuple, put_type: type | None = None) -> None:
         """Queue, best effort, the PUTs a stigmergy stored from a received run (`Outbox.relay`)."""
         dropped = self.outbox.relay(vid, keys, indices, start, messages, encoded, entries, put_type)
         if dropped:  # a counter that never moved stays out of the stats, as with send
@@ -230,7 +230,8 @@ class RobotRuntime:
     def _receive(self, sender: int, messages: tuple[Message, ...], encoded: tuple, start: int, stop: int) -> None:
         """Handle messages[start:stop] of one packet from `sender`, one by one, in order."""
         stigmergies = self.stigmergies
-        for message, wire in zip(messages[start:stop], encoded[start:stop]):
+        for i in range(start, stop):
+            message = messages[i]
             kind = type(message)
             if kind is StigPut:
                 vid, key, _value, timestamp, writer, _origin_time = message
@@ -241,7 +242,7 @@ class RobotRuntime:
                 # timestamp, or the same timestamp and writer, changes nothing and is skipped here.
                 local = stigmergy.entries.get(key)
                 if local is None or local[1] < timestamp or (local[1] == timestamp and local[2] != writer):
-                    stigmergy.receive_put(message, wire)
+                    stigmergy.receive_put(message, encoded[i])
             elif kind is StigQuery:
                 stigmergy = stigmergies.get(message.vid)
                 if stigmergy is None:

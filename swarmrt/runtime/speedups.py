@@ -23,6 +23,7 @@ store_newer = _speedups.store_newer if _speedups is not None else None
 queue_relays = _speedups.queue_relays if _speedups is not None else None
 take_fitting = _speedups.take_fitting if _speedups is not None else None
 put_columns = _speedups.put_columns if _speedups is not None else None
+message_bytes = _speedups.message_bytes if _speedups is not None else None
 EntryReader = _speedups.EntryReader if _speedups is not None else None
 
 
@@ -32,6 +33,7 @@ def _python_twins() -> list[tuple[ModuleType, str, Any]]:
 
     return [
         (messages, "put_lane", None),  # None: the decoder's message-by-message path
+        (messages, "message_bytes", None),  # None: decoded packets carry no wire bytes; relays encode again
         (stigmergy, "store_newer", stigmergy.store_newer_in_python),
         (stigmergy, "EntryReader", None),  # None: stigmergies keep their `entry` method
         (outbox, "queue_relays", outbox.queue_relays_in_python),

@@ -31,26 +31,32 @@ QUERY_MEMORY_STEPS = 200
 
 
 def store_newer_in_python(stored: dict, keys: tuple, timestamps: tuple, entries: tuple,
-                          entry_type: type | None = None) -> tuple[int, int, list[int], list]:
+                          entry_type: type | None = None) -> tuple[int, int, list[int], tuple]:
     """`_speedups.store_newer` in Python: store each entries[i] newer than `stored[keys[i]]`, up to the first
     conflict (same timestamp, another writer); returns (its index or len(keys), the change in the count
-    of present keys, the indices stored, the entries stored for them). With `entry_type`, entries[i] is a
-    raw PUT (a lazy lane, `decode_packet`) and what is stored for it is entry_type(its last four fields)."""
-    present, indices, made = 0, [], []
+    of present keys, the indices stored, what was stored by index). That last is `entries`, unless
+    `entry_type` is given: then entries[i] is a raw PUT (a lazy lane, `decode_packet`), what is stored
+    for it entry_type(its last four fields), and the last result a tuple of those (None where not stored)."""
+    present, indices = 0, []
+    made = entries if entry_type is None else [None] * len(keys)
     writer_field = 2 if entry_type is None else 5
     for i, key in enumerate(keys):
         given, local = entries[i], stored.get(key)
         if local is given:  # entries are shared along a relay chain in lockstep
             continue
         if local is None or local[1] < timestamps[i]:
-            entry = given if entry_type is None else _new_tuple(entry_type, given[3:])
+            if entry_type is None:
+                entry = given
+            else:
+                entry = made[i] = _new_tuple(entry_type, given[3:])
             stored[key] = entry
             present += (entry[0] is not None) - (local is not None and local[0] is not None)
             indices.append(i)
-            made.append(entry)
         elif local[1] == timestamps[i] and local[2] != given[writer_field]:
-            return i, present, indices, made
-    return len(keys), present, indices, made
+            break
+    else:
+        i = len(keys)
+    return i, present, indices, tuple(made)
 
 
 store_newer = speedups.store_newer or store_newer_in_python
