@@ -12,9 +12,9 @@ be handed to every receiver without any robot aliasing another's objects.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from enum import IntEnum
 from types import MappingProxyType
-from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import msgpack

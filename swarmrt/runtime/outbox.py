@@ -16,7 +16,7 @@ lets each receiver skip the copies it already holds in bulk.
 from __future__ import annotations
 
 import itertools
-from collections.abc import Hashable
+from collections.abc import Hashable, Sequence
 from operator import itemgetter
 from typing import Any
 
@@ -47,7 +47,7 @@ def _enqueue(lanes: list[dict], lane_of: dict, lane: int, replaces: Hashable, it
 
 
 def queue_relays_in_python(lanes: list[dict], lane_of: dict, lane: int, max_bytes: int, pack: Any, vid: int, keys: tuple,
-                           indices: list[int], start: int, messages: tuple, encoded: tuple, entries: tuple,
+                           indices: list[int], start: int, messages: tuple, encoded: Sequence, entries: tuple,
                            put_type: type | None = None) -> int:
     """`_speedups.queue_relays` in Python: `Outbox.relay`'s loop, on the outbox's lanes; returns how many were too large."""
     dropped = 0
@@ -118,7 +118,7 @@ class Outbox:
         return len(encoded)
 
     def relay(self, vid: int, keys: tuple, indices: list[int], start: int, messages: tuple[Message, ...],
-              encoded: tuple[bytes | None, ...], entries: tuple, put_type: type | None = None) -> int:
+              encoded: Sequence[bytes | None], entries: tuple, put_type: type | None = None) -> int:
         """Queue the PUTs of stigmergy `vid` a robot stored from a received run and floods on: for each i of
         `indices`, push(messages[start + i], (vid, keys[i]), encoded[start + i], entries[i]), in order.
         With `put_type` (StigPut), the messages are raw PUTs (a lazy run, `decode_packet`), each pushed as

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import traceback
 from collections import Counter
+from collections.abc import Sequence
 from typing import Any, Iterable, NamedTuple
 
 import numpy as np
@@ -159,7 +160,7 @@ class RobotRuntime:
             self.stats["messages_dropped_oversize"] += 1
 
     def relay(self, vid: int, keys: tuple, indices: list[int], start: int, messages: tuple[Message, ...],
-              encoded: tuple[bytes | None, ...], entries: tuple, put_type: type | None = None) -> None:
+              encoded: Sequence[bytes | None], entries: tuple, put_type: type | None = None) -> None:
         """Queue, best effort, the PUTs a stigmergy stored from a received run (`Outbox.relay`)."""
         dropped = self.outbox.relay(vid, keys, indices, start, messages, encoded, entries, put_type)
         if dropped:  # a counter that never moved stays out of the stats, as with send
@@ -227,7 +228,7 @@ class RobotRuntime:
         self.stats["packets_received"] += len(accepted)
         self.stats["messages_received"] += messages_received
 
-    def _receive(self, sender: int, messages: tuple[Message, ...], encoded: tuple, start: int, stop: int) -> None:
+    def _receive(self, sender: int, messages: tuple[Message, ...], encoded: Sequence[bytes | None], start: int, stop: int) -> None:
         """Handle messages[start:stop] of one packet from `sender`, one by one, in order."""
         stigmergies = self.stigmergies
         for i in range(start, stop):

@@ -15,6 +15,7 @@ deliberate fixes:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, Callable, Iterator, NamedTuple
 
 from swarmrt.runtime import speedups
@@ -193,7 +194,7 @@ class VirtualStigmergy:
         elif local.timestamp == message.timestamp and local.writer != message.writer:
             self._conflict(key, local, entry or _new_tuple(Entry, message[2:]))
 
-    def receive_run(self, run: PutRun, messages: tuple[Message, ...], encoded: tuple[bytes | None, ...]) -> None:
+    def receive_run(self, run: PutRun, messages: tuple[Message, ...], encoded: Sequence[bytes | None]) -> None:
         """Handle a run of PUTs of this stigmergy (`Packet.puts`).
 
         The same as `receive_put` on each in order, in bulk: `store_newer` stores the newer
