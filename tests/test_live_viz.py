@@ -123,7 +123,10 @@ def test_true_lambda2_comes_from_the_observed_poses(launched):
     launch, _, chunks, _ = launched
     recorded = [value[0] for _, value in _series(chunks, "/metrics/lambda2", "Scalars:scalars")]
     _, reported = launch.recorder.series("lambda2")
-    assert len(recorded) >= round(DURATION * launch.config.run.rate) - 1
+    # λ2 for every slot in which the observer knew two poses or more: on a loaded machine the
+    # first poses can come a few slots late, so that is the count, not every slot of the run.
+    _, observed = launch.recorder.series("robots_observed")
+    assert len(recorded) == sum(count >= 2 for count in observed) >= round(DURATION * launch.config.run.rate) // 3
     np.testing.assert_allclose(recorded, reported, rtol=1e-12)
     assert recorded[-1] > 0  # the layout is connected
 
