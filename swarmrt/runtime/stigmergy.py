@@ -214,15 +214,14 @@ class VirtualStigmergy:
         self._present += present_change
         if stored:
             self._host.relay(self.vid, keys, stored, start, messages, encoded, stored_entries, put_type)
-        for j in range(stop, len(keys)):
-            if entries is None:
-                message, entry = _new_tuple(StigPut, raw[j][1:]), _new_tuple(Entry, raw[j][3:])
-            else:
-                message, entry = messages[start + j], entries[j]
-            if j == stop:
-                self._conflict(keys[j], self.entries[keys[j]], entry)
-            else:
-                self.receive_put(message, encoded[start + j], entry)
+        if stop < len(keys):
+            remote = _new_tuple(Entry, raw[stop][3:]) if entries is None else entries[stop]
+            self._conflict(keys[stop], self.entries[keys[stop]], remote)
+            for j in range(stop + 1, len(keys)):
+                if entries is None:  # receive_put builds the entry from the message
+                    self.receive_put(_new_tuple(StigPut, raw[j][1:]), encoded[start + j])
+                else:
+                    self.receive_put(messages[start + j], encoded[start + j], entries[j])
 
     def receive_query(self, message: StigQuery) -> None:
         remote = Entry._make(message[2:6])
