@@ -137,6 +137,7 @@ def feasibility_margin(G, h):
     return -program.fun
 
 
+@pytest.mark.slow
 def test_one_object_through_thousands_of_unrelated_problems_fails_only_on_slivers():
     """Warm start carried across wildly different problems must not cost correct answers."""
     rng = np.random.default_rng(7)

@@ -188,6 +188,7 @@ def watchdog_trials(key_file: Path, trials: int) -> tuple[list[float], list[floa
     return kill_to_stop, silent
 
 
+@pytest.mark.slow
 def test_a_killed_robot_process_leaves_its_robot_stopped_by_the_watchdog(key_file):
     kill_to_stop, silent = watchdog_trials(key_file, trials=3)
     print(f"kill -> stopped (s): {kill_to_stop}; last command -> watchdog stop (s): {silent}")
@@ -244,6 +245,7 @@ def test_the_bridge_drives_the_c_agent_host_build(key_file, build):
         agent.wait(10)
 
 
+@pytest.mark.slow
 def test_three_robot_processes_drive_fake_kheperas_through_the_hub(key_file, tmp_path):
     swarm, robots, drive_time, speed, rate, duration = "kh4e2e", 3, 4.0, 0.25, 10.0, 10.0
     keys = Keys(swarm)

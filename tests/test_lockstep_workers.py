@@ -224,6 +224,7 @@ def step(robot):
 """
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_a_run_on_workers_cleanly_and_keeps_what_was_recorded(tmp_path: Path) -> None:
     script, marks, out = tmp_path / "marking.py", tmp_path / "marks", tmp_path / "out"
     script.write_text(textwrap.dedent(MARKING))

@@ -85,6 +85,7 @@ def delivered(endpoint: str, keys: lab.LabDir, sender: tuple[str, str], tls: Tls
     return heard[:1] == [1]
 
 
+@pytest.mark.slow
 def test_a_tls_hub_delivers_to_a_client_that_trusts_the_lab_ca_and_no_one_else_gets_a_session(keys, stranger):
     with tls_hub(keys, mutual=False) as (endpoint, hub):
         assert delivered(endpoint, keys, login(keys, "robot1"), client_tls(keys.role("robot1"), with_cert=False))
@@ -98,6 +99,7 @@ def test_a_tls_hub_delivers_to_a_client_that_trusts_the_lab_ca_and_no_one_else_g
         assert session_or_none(endpoint, ("robot1", "wrong password"), client_tls(keys.role("robot1"))) is None
 
 
+@pytest.mark.slow
 def test_mutual_tls_refuses_clients_without_a_lab_certificate(keys, stranger):
     with tls_hub(keys, mutual=True) as (endpoint, hub):
         robot1 = login(keys, "robot1")

@@ -16,6 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from swarmrt.runtime import messages, outbox, speedups, stigmergy
+from swarmrt.runtime.speedups import compiled  # the C module (None where not built: the first test says so)
 from swarmrt.runtime.messages import MAX_TIMESTAMP, VERSION, Entry, Kind, MalformedPacket, StigPut, decode_packet
 
 from test_golden import GOLDEN, run_digest
@@ -23,18 +24,18 @@ from test_golden import GOLDEN, run_digest
 
 def test_the_speedups_are_built_by_the_install():
     assert speedups.BUILT, "swarmrt.runtime._speedups is missing: reinstall with a C compiler (pip install -e .)"
-    assert messages.put_lane is speedups.put_lane and stigmergy.store_newer is speedups.store_newer
-    assert outbox.queue_relays is speedups.queue_relays and outbox.take_fitting is speedups.take_fitting
-    assert outbox.put_columns is speedups.put_columns
+    for module, name, _ in speedups.bindings():
+        assert getattr(module, name) is getattr(compiled, name)  # bound to the C where it is built
 
 
-def test_the_python_path_switches_every_speedup():
-    from swarmrt.runtime import _speedups
-
-    in_c = {name for name in dir(_speedups) if not name.startswith("_")}
-    assert in_c == {name for _, name, _ in speedups._python_twins()}
-    for module, name, _ in speedups._python_twins():
-        assert getattr(module, name) is getattr(_speedups, name)  # bound to the C where it is built
+def test_every_speedup_is_bound_and_the_python_path_switches_each():
+    in_c = {name for name in dir(compiled) if not name.startswith("_")}
+    assert in_c == {name for _, name, _ in speedups.bindings()}  # none built and left unused
+    with speedups.python_path():
+        for module, name, python in speedups.bindings():
+            assert getattr(module, name) is python
+    for module, name, _ in speedups.bindings():
+        assert getattr(module, name) is getattr(compiled, name)  # and back
 
 
 # Raw messages as msgpack decodes them: valid PUTs, PUTs one defect away, other kinds, junk.
@@ -104,7 +105,7 @@ def _expected_lane(raw: tuple) -> tuple[int, int] | None:
 @settings(max_examples=600, deadline=None)
 @given(raw_messages)
 def test_the_put_lane_takes_exactly_the_valid_puts_the_python_decoder_takes(raw):
-    lane = speedups.put_lane(raw, StigPut, Entry)
+    lane = compiled.put_lane(raw, StigPut, Entry)
     expected = _expected_lane(raw)
     if lane is None or expected is None:
         assert lane is expected is None
@@ -118,7 +119,7 @@ def test_the_put_lane_takes_exactly_the_valid_puts_the_python_decoder_takes(raw)
     # Not copies: the very objects msgpack decoded, as the Python decoder's slices hold them.
     assert all(a is b for p, m in zip(puts, raw[start:stop]) for a, b in zip(p, m[1:]))
     # Lazily, the same lane and columns, with the PUTs left as msgpack read them and no entries built.
-    lazy = speedups.put_lane(raw, None, None)
+    lazy = compiled.put_lane(raw, None, None)
     assert lazy[:2] == (start, stop) and lazy[3:6] == (vids, lane_keys, timestamps) and lazy[6] is None
     assert lazy[2] == raw[start:stop] and all(a is b for a, b in zip(lazy[2], raw[start:stop]))
 
@@ -182,36 +183,38 @@ msgpack_values = st.recursive(
 )
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=150, deadline=None)  # generating large nested values is most of its time
 @given(st.lists(msgpack_values, max_size=20), st.booleans(), st.booleans())
 def test_message_bytes_slices_each_message_as_it_was_encoded(values, single_float, bin_type):
     packer = msgpack.Packer(use_single_float=single_float, use_bin_type=bin_type)
     data = packer.pack([VERSION, 3, 0, 0.5, values])
-    slices = speedups.message_bytes(data)
+    slices = compiled.message_bytes(data)
     assert len(slices) == len(values)
     assert [slices[i] for i in range(len(values))] == [packer.pack(value) for value in values]
     with pytest.raises(IndexError):
         slices[len(values)]
-    # Cut short, or with bytes after it, it is not a packet: no slices.
-    assert {speedups.message_bytes(data[:cut]) for cut in range(len(data))} == {None}
-    assert speedups.message_bytes(data + b"\xc0") is None
+    # Cut short, or with bytes after it, it is not a packet: no slices. Every cut of a short packet, and of
+    # a long one about 300 spread over it plus its last 64 (the examples' objects end at different places).
+    cuts = set(range(0, len(data), max(1, len(data) // 300))) | set(range(max(0, len(data) - 64), len(data)))
+    assert {compiled.message_bytes(data[:cut]) for cut in cuts} == {None}
+    assert compiled.message_bytes(data + b"\xc0") is None
 
 
 def test_message_bytes_reads_the_long_forms_and_refuses_what_is_not_a_packet():
     long_forms = ["s" * 70_000, b"b" * 70_000, list(range(70_000)), {i: i for i in range(70_000)}, msgpack.ExtType(1, b"e" * 300)]
-    slices = speedups.message_bytes(msgpack.packb([VERSION, 3, 0, 0.5, long_forms], use_bin_type=True))
+    slices = compiled.message_bytes(msgpack.packb([VERSION, 3, 0, 0.5, long_forms], use_bin_type=True))
     assert [slices[i] for i in range(len(long_forms))] == [msgpack.packb(v, use_bin_type=True) for v in long_forms]
     for not_a_packet in [b"", msgpack.packb([1, 2, 3, 4]), msgpack.packb([1, 2, 3, 4, 5]), msgpack.packb({"a": 1}),
                          b"\x95\x01\x03\x00\xc1\x90", b"\x95\x01\x03\x00\x00\xdd\xff\xff\xff\xff"]:
-        assert speedups.message_bytes(not_a_packet) is None
+        assert compiled.message_bytes(not_a_packet) is None
     with pytest.raises(TypeError):
-        speedups.message_bytes(bytearray(msgpack.packb([VERSION, 3, 0, 0.5, []])))
+        compiled.message_bytes(bytearray(msgpack.packb([VERSION, 3, 0, 0.5, []])))
 
 
 @settings(max_examples=500, deadline=None)
 @given(st.binary(max_size=60))
 def test_message_bytes_of_any_bytes_is_none_or_what_msgpack_reads(data):
-    slices = speedups.message_bytes(data)
+    slices = compiled.message_bytes(data)
     if slices is None:
         return
     raw = msgpack.unpackb(data, strict_map_key=False, raw=True)  # the scanner found a whole packet: msgpack reads one
@@ -254,7 +257,7 @@ heard_puts = st.lists(st.tuples(st.integers(0, 6), st.integers(0, 4), st.integer
 def test_store_newer_is_the_python_scan(stored, heard):
     keys, timestamps, entries = _heard(stored, heard)
     in_c, in_python = dict(stored), dict(stored)
-    result = speedups.store_newer(in_c, keys, timestamps, entries)
+    result = compiled.store_newer(in_c, keys, timestamps, entries)
     assert result == stigmergy.store_newer_in_python(in_python, keys, timestamps, entries)
     assert in_c == in_python and all(in_c[k] is in_python[k] for k in in_c)  # the very entries stored
     stop, _, stored_indices, stored_entries = result
@@ -263,7 +266,7 @@ def test_store_newer_is_the_python_scan(stored, heard):
     # The same PUTs as raw arrays (a lazy lane) store equal entries, built only for those stored.
     raw = tuple((int(Kind.STIG_PUT), 1, key, *entry) for key, entry in zip(keys, entries))
     lazy_c, lazy_python = dict(stored), dict(stored)
-    lazy = speedups.store_newer(lazy_c, keys, timestamps, raw, Entry)
+    lazy = compiled.store_newer(lazy_c, keys, timestamps, raw, Entry)
     assert lazy == stigmergy.store_newer_in_python(lazy_python, keys, timestamps, raw, Entry)
     assert lazy_c == lazy_python and len(lazy[3]) == len(keys)
     assert [i for i, entry in enumerate(lazy[3]) if entry is not None] == lazy[2]  # built only where stored
@@ -276,7 +279,7 @@ def test_store_newer_is_the_python_scan(stored, heard):
 def test_store_newer_stops_at_a_conflict_and_counts_present_keys():
     stored = {"a": Entry("x", 2, 1, 0.0), "b": Entry("y", 1, 1, 0.0)}
     newer_removal, conflict, after = Entry(None, 3, 1, 0.0), Entry("z", 1, 2, 0.0), Entry("w", 1, 0, 0.0)
-    for store_newer in (speedups.store_newer, stigmergy.store_newer_in_python):
+    for store_newer in (compiled.store_newer, stigmergy.store_newer_in_python):
         held = dict(stored)
         # "a" removed by a newer PUT (one present key fewer), "c" new (one more), "b" a conflict: stop there.
         heard = (newer_removal, after, conflict, after)
@@ -307,7 +310,7 @@ def test_queue_relays_is_the_python_loop(relayed, waiting, max_bytes):
         return lanes, lane_of
 
     results = []
-    for queue_relays in (speedups.queue_relays, outbox.queue_relays_in_python):
+    for queue_relays in (compiled.queue_relays, outbox.queue_relays_in_python):
         for heard, put_type in ((messages, None), (raw, StigPut)):  # built, or raw PUTs (a lazy lane)
             lanes, lane_of = queued()
             dropped = queue_relays(lanes, lane_of, int(Kind.STIG_PUT), max_bytes, outbox._pack, 1, keys,
@@ -320,7 +323,7 @@ def test_queue_relays_is_the_python_loop(relayed, waiting, max_bytes):
 def test_take_fitting_is_the_python_loop(sizes, room):
     """A lane gives its first messages in order while they fit, and keeps the rest in order."""
     lanes = [{key: (data, ("message", key), None) for key, data in enumerate(sizes)} for _ in range(2)]
-    in_c, in_python = speedups.take_fitting(lanes[0], room), outbox.take_fitting_in_python(lanes[1], room)
+    in_c, in_python = compiled.take_fitting(lanes[0], room), outbox.take_fitting_in_python(lanes[1], room)
     assert in_c == in_python and list(lanes[0].items()) == list(lanes[1].items())
     left, taken = in_c
     assert left == room - sum(len(data) for data, _, _ in taken) and (left >= 0 or not taken)
@@ -332,7 +335,7 @@ def test_take_fitting_is_the_python_loop(sizes, room):
 def test_put_columns_are_the_python_columns(puts):
     items = [(b"x", StigPut(vid, key, "v", stamp, 1, 0.0), Entry("v", stamp, 1, 0.0) if known else None)
              for vid, key, stamp, known in puts]
-    in_c, in_python = speedups.put_columns(items), outbox.put_columns_in_python(items)
+    in_c, in_python = compiled.put_columns(items), outbox.put_columns_in_python(items)
     assert in_c == in_python
     assert (in_c is None) == (not all(known for *_, known in puts))
 
@@ -349,7 +352,7 @@ def test_the_c_entry_reader_is_the_python_method(stored, asked, now):
     read_in_c = stigmergy.VirtualStigmergy(1, host)
     with speedups.python_path():
         read_in_python = stigmergy.VirtualStigmergy(1, host)
-    assert type(read_in_c.entry) is speedups.EntryReader and "entry" not in vars(read_in_python)
+    assert type(read_in_c.entry) is compiled.EntryReader and "entry" not in vars(read_in_python)
     for reader in (read_in_c, read_in_python):
         reader.entries.update({k: Entry("v" if k % 2 else e.value, *e[1:]) for k, e in stored.items()})
     answers = [(read_in_c.entry(key), read_in_python.entry(key)) for key in asked]
@@ -377,7 +380,7 @@ def test_the_python_path_gives_the_pinned_runs(tmp_path: Path, case: str) -> Non
         assert outbox.queue_relays is outbox.queue_relays_in_python and outbox.take_fitting is outbox.take_fitting_in_python
         assert outbox.put_columns is outbox.put_columns_in_python
         assert run_digest(tmp_path, case, decode=True) == GOLDEN[case]
-    assert messages.put_lane is speedups.put_lane
+    assert messages.put_lane is compiled.put_lane
 
 
 def test_the_c_functions_hold_no_reference_they_do_not_hand_back():
@@ -391,34 +394,34 @@ def test_the_c_functions_hold_no_reference_they_do_not_hand_back():
     before = sys.getrefcount(value), sys.getrefcount(key)
     for _ in range(1000):
         for raw in raws:
-            speedups.put_lane(raw, StigPut, Entry)
+            compiled.put_lane(raw, StigPut, Entry)
         held = dict(stored)
-        _, _, indices, made = speedups.store_newer(held, (key, key), (3, 4), (Entry(value, 3, 2, 0.5), Entry(value, 4, 2, 0.5)))
-        speedups.store_newer(dict(stored), (key, key), (3, 4), ((2, 1, key, value, 3, 2, 0.5), (2, 1, key, value, 4, 2, 0.5)), Entry)
+        _, _, indices, made = compiled.store_newer(held, (key, key), (3, 4), (Entry(value, 3, 2, 0.5), Entry(value, 4, 2, 0.5)))
+        compiled.store_newer(dict(stored), (key, key), (3, 4), ((2, 1, key, value, 3, 2, 0.5), (2, 1, key, value, 4, 2, 0.5)), Entry)
         lanes, lane_of = [{}, {}, {(1, key): b""}], {(1, key): 2}
         put = StigPut(1, key, value, 4, 2, 0.5)
-        speedups.queue_relays(lanes, lane_of, 1, 100, outbox._pack, 1, (key, key), indices, 0, (put, put), (None, b"x"), made)
-        speedups.queue_relays(lanes, lane_of, 1, 0, outbox._pack, 1, (key,), [0], 0, (put,), (b"x",), (None,))  # dropped
-        speedups.queue_relays([{}, {}, {}], {}, 2, 100, outbox._pack, 1, (key,), [0], 0, (good,), (b"x",), (None,), StigPut)
+        compiled.queue_relays(lanes, lane_of, 1, 100, outbox._pack, 1, (key, key), indices, 0, (put, put), (None, b"x"), made)
+        compiled.queue_relays(lanes, lane_of, 1, 0, outbox._pack, 1, (key,), [0], 0, (put,), (b"x",), (None,))  # dropped
+        compiled.queue_relays([{}, {}, {}], {}, 2, 100, outbox._pack, 1, (key,), [0], 0, (good,), (b"x",), (None,), StigPut)
         try:  # `value` cannot be encoded: the error leaves no reference behind (nor the traceback, dropped here)
-            speedups.queue_relays([{}, {}, {}], {}, 2, 100, outbox._pack, 1, (key,), [0], 0, (good,), (None,), (None,), StigPut)
+            compiled.queue_relays([{}, {}, {}], {}, 2, 100, outbox._pack, 1, (key,), [0], 0, (good,), (None,), (None,), StigPut)
             raise AssertionError("an object() was encoded")
         except messages.UnsendableValue:
             pass
-        speedups.put_lane(raws[0], None, None)
-        slices = speedups.message_bytes(messages.packer.pack([VERSION, 3, 0, 0.5, [key, [key, key]]]))
+        compiled.put_lane(raws[0], None, None)
+        slices = compiled.message_bytes(messages.packer.pack([VERSION, 3, 0, 0.5, [key, [key, key]]]))
         slices[0], slices[1]
-        speedups.queue_relays([{}, {}, {}], {}, 2, 100, outbox._pack, 1, (key,), [0], 0, (good,), slices, (None,), StigPut)
+        compiled.queue_relays([{}, {}, {}], {}, 2, 100, outbox._pack, 1, (key,), [0], 0, (good,), slices, (None,), StigPut)
         del slices
-        speedups.take_fitting(lanes[1], 3)  # takes one of the two
-        speedups.take_fitting(lanes[1], 100)
-        speedups.put_columns([(b"x", put, Entry(value, 4, 2, 0.5))]), speedups.put_columns([(b"x", put, None)])
-        reader = speedups.EntryReader({key: Entry(value, 3, 2, 0.5)}, _Host(), stigmergy.EntryInfo)
+        compiled.take_fitting(lanes[1], 3)  # takes one of the two
+        compiled.take_fitting(lanes[1], 100)
+        compiled.put_columns([(b"x", put, Entry(value, 4, 2, 0.5))]), compiled.put_columns([(b"x", put, None)])
+        reader = compiled.EntryReader({key: Entry(value, 3, 2, 0.5)}, _Host(), stigmergy.EntryInfo)
         reader(key), reader("other")
         del reader
         del held, lanes, lane_of, put, made
     assert (sys.getrefcount(value), sys.getrefcount(key)) == before
-    lane = speedups.put_lane(raws[0], StigPut, Entry)
+    lane = compiled.put_lane(raws[0], StigPut, Entry)
     assert sys.getrefcount(value) == before[0] + 8  # four PUTs and four entries hold it, nothing else
     del lane
     assert sys.getrefcount(value) == before[0]

@@ -274,6 +274,7 @@ gap = "max_coverage"
 """
 
 
+@pytest.mark.slow
 def test_a_coverage_sweep_reports_the_final_area_against_the_maximum(tmp_path: Path) -> None:
     out = tmp_path / "coverage"
     assert main(["sweep", write_spec(tmp_path, COVERAGE_SPEC, "coverage.toml"), "--out", str(out), "--workers", "2"]) == 0

@@ -20,7 +20,12 @@ from typing import Any, NamedTuple
 import msgpack
 import numpy as np
 
-from swarmrt.runtime.speedups import message_bytes, put_lane
+from swarmrt.runtime import speedups
+
+# Where the C speedups are built (None where not: the decoder's message-by-message path, and
+# decoded packets carry no wire bytes, so relays are encoded again).
+put_lane = speedups.bind(__name__, "put_lane", None)
+message_bytes = speedups.bind(__name__, "message_bytes", None)
 
 VERSION = 1
 # Upper bound of a packet's header and message-array prefix (array headers,

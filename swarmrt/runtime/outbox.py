@@ -64,7 +64,7 @@ def queue_relays_in_python(lanes: list[dict], lane_of: dict, lane: int, max_byte
     return dropped
 
 
-queue_relays = speedups.queue_relays or queue_relays_in_python
+queue_relays = speedups.bind(__name__, "queue_relays", queue_relays_in_python)
 
 
 def take_fitting_in_python(lane: dict, room: int) -> tuple[int, list[tuple[bytes, Message, Any]]]:
@@ -78,7 +78,7 @@ def take_fitting_in_python(lane: dict, room: int) -> tuple[int, list[tuple[bytes
     return room, list(map(lane.pop, taken))
 
 
-take_fitting = speedups.take_fitting or take_fitting_in_python
+take_fitting = speedups.bind(__name__, "take_fitting", take_fitting_in_python)
 
 
 class MessageTooLarge(ValueError):
@@ -158,7 +158,7 @@ def put_columns_in_python(items: list[tuple[bytes, StigPut, Any]]) -> tuple[tupl
     return tuple(map(_first, puts)), tuple(map(_second, puts)), tuple(map(_fourth, puts)), entries
 
 
-put_columns = speedups.put_columns or put_columns_in_python
+put_columns = speedups.bind(__name__, "put_columns", put_columns_in_python)
 
 
 def _put_runs(start: int, items: list[tuple[bytes, StigPut, Any]]) -> tuple[PutRun, ...] | None:

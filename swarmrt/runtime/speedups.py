@@ -1,12 +1,15 @@
 """The optional C speedups of the receive path (`_speedups.c`, built by `pip install` where a C compiler is: setup.py).
 
-Each is None where the module is not built; the runtime then takes its Python path, with
-the same results (tests/test_speedups.py), only slower. `BUILT` says which path runs;
-`swarmrt bench` records it beside its figures.
+A runtime module binds each at import with `bind(__name__, name, python)`: the C function
+where the module is built, else its Python path (`python`, or None where the caller has a
+path of its own), with the same results (tests/test_speedups.py), only slower. `BUILT` says
+which path runs; `swarmrt bench` records it beside its figures. `python_path()` switches every
+binding made to its Python path, so this module imports none of the modules that use it.
 """
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from types import ModuleType
@@ -17,41 +20,36 @@ try:
 except ImportError:
     _speedups = None
 
-BUILT: bool = _speedups is not None
-put_lane = _speedups.put_lane if _speedups is not None else None
-store_newer = _speedups.store_newer if _speedups is not None else None
-queue_relays = _speedups.queue_relays if _speedups is not None else None
-take_fitting = _speedups.take_fitting if _speedups is not None else None
-put_columns = _speedups.put_columns if _speedups is not None else None
-message_bytes = _speedups.message_bytes if _speedups is not None else None
-EntryReader = _speedups.EntryReader if _speedups is not None else None
+compiled: ModuleType | None = _speedups  # the C module itself, where built
+BUILT: bool = compiled is not None
+
+# (module name, attribute, Python path) of every binding made, in the order made
+_bindings: list[tuple[str, str, Any]] = []
 
 
-def _python_twins() -> list[tuple[ModuleType, str, Any]]:
-    """(module, name, its Python path) of every name the runtime binds to a C speedup at import."""
-    from swarmrt.runtime import messages, outbox, stigmergy  # they import this module: only at call time
+def bind(module: str, name: str, python: Any) -> Any:
+    """What module `module` binds to `name` at import: the C speedup `name` where built, else `python`."""
+    if compiled is not None and not hasattr(compiled, name):
+        raise AttributeError(f"swarmrt.runtime._speedups has no {name!r}: rebuild it (pip install -e .)")
+    _bindings.append((module, name, python))
+    return getattr(compiled, name) if compiled is not None else python
 
-    return [
-        (messages, "put_lane", None),  # None: the decoder's message-by-message path
-        (messages, "message_bytes", None),  # None: decoded packets carry no wire bytes; relays encode again
-        (stigmergy, "store_newer", stigmergy.store_newer_in_python),
-        (stigmergy, "EntryReader", None),  # None: stigmergies keep their `entry` method
-        (outbox, "queue_relays", outbox.queue_relays_in_python),
-        (outbox, "take_fitting", outbox.take_fitting_in_python),
-        (outbox, "put_columns", outbox.put_columns_in_python),
-    ]
+
+def bindings() -> list[tuple[ModuleType, str, Any]]:
+    """(module, attribute, its Python path) of every binding made so far."""
+    return [(sys.modules[module], name, python) for module, name, python in _bindings]
 
 
 @contextmanager
 def python_path() -> Iterator[None]:
     """Within it the runtime takes its Python path even where the speedups are built (to compare the two);
     stigmergies made within it read entries in Python too."""
-    twins = _python_twins()
-    saved = [getattr(module, name) for module, name, _ in twins]
-    for module, name, python in twins:
+    bound = bindings()
+    saved = [getattr(module, name) for module, name, _ in bound]
+    for module, name, python in bound:
         setattr(module, name, python)
     try:
         yield
     finally:
-        for (module, name, _), value in zip(twins, saved):
+        for (module, name, _), value in zip(bound, saved):
             setattr(module, name, value)

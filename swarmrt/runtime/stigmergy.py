@@ -60,8 +60,8 @@ def store_newer_in_python(stored: dict, keys: tuple, timestamps: tuple, entries:
     return i, present, indices, tuple(made)
 
 
-store_newer = speedups.store_newer or store_newer_in_python
-EntryReader = speedups.EntryReader  # `entry` at C speed, or None
+store_newer = speedups.bind(__name__, "store_newer", store_newer_in_python)
+EntryReader = speedups.bind(__name__, "EntryReader", None)  # `entry` at C speed, or None: the method
 
 
 class EntryInfo(NamedTuple):

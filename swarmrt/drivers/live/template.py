@@ -1,0 +1,141 @@
+"""The template process of the fork server (`swarmrt.drivers.live.forkserver` has the protocol).
+
+`python -m swarmrt.drivers.live.template SCRIPT [--rerun]` imports what every live process
+needs and loads SCRIPT once, then forks a child per request; each child runs
+`swarmrt.drivers.live.cli` with the arguments it was sent, as the command line would.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import os
+import select
+import signal
+import sys
+import time
+import traceback
+from typing import IO
+
+from swarmrt.drivers.live.process import LAUNCHER_PID_ENV
+
+# How often the template looks for ended children while waiting for requests.
+_REAP_PERIOD = 0.05
+_END_GRACE = 2.0  # s a child gets to end after SIGTERM when the template ends
+
+
+def _preload(script: str, rerun: bool) -> None:
+    """Import what every robot needs, and what its script imports (by loading it once)."""
+    import numpy  # noqa: F401
+    import zenoh  # noqa: F401
+
+    import swarmrt.drivers.live.cli  # noqa: F401  (argument parsing, config: pydantic)
+    import swarmrt.drivers.live.hub  # noqa: F401
+    import swarmrt.drivers.live.robot_process  # noqa: F401
+    import swarmrt.drivers.live.world_process  # noqa: F401
+    import swarmrt.worlds.pymunk_world  # noqa: F401
+    from swarmrt.runtime import Script, ScriptError
+
+    if rerun:
+        import swarmrt.viz.rerun_sink  # noqa: F401
+    try:
+        Script.load(script)
+    except ScriptError:
+        pass  # each robot reports it, as it would without the template
+
+
+def _child(argv: list[str], env: dict[str, str], control: tuple[int, int]) -> None:
+    """In the fork: become the process `argv` asks for (robot, hub, world) and never return."""
+    code = 1
+    try:
+        os.setsid()
+        devnull = os.open(os.devnull, os.O_RDWR)
+        for fd in control:  # the template's pipes to the launcher; robots' stdout is thrown away, as before
+            os.dup2(devnull, fd)
+        os.close(devnull)
+        sys.stdin = open(os.devnull)
+        sys.stdout = open(os.devnull, "w")
+        for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGCHLD):
+            signal.signal(signum, signal.SIG_DFL)
+        os.environ.clear()
+        os.environ.update(env)
+        os.environ[LAUNCHER_PID_ENV] = str(os.getppid())  # die with the template, which dies with the launcher
+        sys.argv = ["swarmrt", *argv]
+        from swarmrt.drivers.live.cli import main
+
+        code = main(argv)
+    except SystemExit as exit_:
+        code = exit_.code if isinstance(exit_.code, int) else 1
+    except BaseException:
+        traceback.print_exc()
+    finally:
+        try:
+            sys.stderr.flush()
+        finally:
+            os._exit(code)
+
+
+def _serve(requests: IO[str], replies: IO[str]) -> None:
+    children: set[int] = set()
+    buffer = ""
+    control = (requests.fileno(), replies.fileno())
+    try:
+        while True:
+            readable, _, _ = select.select([requests], [], [], _REAP_PERIOD)
+            while children:
+                pid, status = os.waitpid(-1, os.WNOHANG)
+                if pid == 0:
+                    break
+                children.discard(pid)
+                replies.write(json.dumps({"exit": pid, "code": os.waitstatus_to_exitcode(status)}) + "\n")
+                replies.flush()
+            if not readable:
+                continue
+            chunk = os.read(requests.fileno(), 65536).decode()
+            if not chunk:
+                return  # the launcher closed the pipe (or died)
+            buffer += chunk
+            while "\n" in buffer:
+                line, buffer = buffer.split("\n", 1)
+                request = json.loads(line)
+                pid = os.fork()
+                if pid == 0:
+                    _child(request["argv"], request["env"], control)
+                children.add(pid)
+                replies.write(json.dumps({"pid": pid}) + "\n")
+                replies.flush()
+    finally:
+        _end(children)
+
+
+def _end(children: set[int]) -> None:
+    """SIGTERM to the children still running, SIGKILL to those still up _END_GRACE s later (a
+    child that cannot end in time, e.g. a script stuck in a step, must not outlive its launcher)."""
+    for signum in (signal.SIGTERM, signal.SIGKILL):
+        for pid in children:
+            try:
+                os.kill(pid, signum)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + _END_GRACE
+        while children and time.monotonic() < deadline:
+            pid, _ = os.waitpid(-1, os.WNOHANG)
+            if pid == 0:
+                time.sleep(_REAP_PERIOD)
+            children.discard(pid)
+
+
+def main() -> None:
+    from swarmrt.drivers.live.process import die_with_launcher
+
+    die_with_launcher()
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # ends _serve, which SIGTERMs the children
+    _preload(sys.argv[1], rerun="--rerun" in sys.argv[2:])
+    # Everything imported stays out of the children's collections: they never scan it, and its
+    # pages stay shared with the template instead of being copied when a collection touches them.
+    gc.freeze()
+    _serve(sys.stdin, sys.stdout)
+
+
+if __name__ == "__main__":
+    main()
