@@ -1,10 +1,11 @@
-"""What every swarmrt command line shares: config overrides, the summary print-out, and errors as exit status 2."""
+"""What every swarmrt command line shares: config overrides, the summary print-out, errors as exit status 2, stopping on a signal."""
 
 from __future__ import annotations
 
 import argparse
 import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Any, Callable
 
@@ -74,3 +75,11 @@ def run_handler(handler: Callable[[argparse.Namespace], int], args: argparse.Nam
     except KeyboardInterrupt:
         print("swarmrt: interrupted", file=sys.stderr)
         return 130
+
+
+def stop_on_signals() -> threading.Event:
+    """An event set by SIGINT or SIGTERM, for a process that serves until told to stop (it then ends its loop and exits cleanly)."""
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    return stop

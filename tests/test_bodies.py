@@ -67,3 +67,16 @@ def test_the_runtime_imports_neither_worlds_nor_pydantic():
 def test_control_does_not_import_bodies_or_worlds():
     modules = _imported_after("import swarmrt.control.cbf, swarmrt.control.connectivity, swarmrt.control.coverage")
     assert not {m for m in modules if m.startswith(("swarmrt.worlds", "swarmrt.bodies"))}
+
+
+def test_bodies_import_no_world_and_no_driver():
+    # worlds -> bodies, never back: a body is what one robot actuates and senses, simulated or real.
+    import pkgutil
+
+    import swarmrt.bodies
+
+    names = [f"swarmrt.bodies.{module.name}" for module in pkgutil.iter_modules(swarmrt.bodies.__path__)]
+    modules = _imported_after("import " + ", ".join(names))
+    assert {"swarmrt.bodies.khepera_bridge", "swarmrt.bodies.agent_protocol"} <= modules
+    assert not {m for m in modules if m.startswith(("swarmrt.worlds", "swarmrt.drivers"))}
+

@@ -16,7 +16,7 @@ import pytest
 from swarmrt.bodies import agent_protocol as p
 from swarmrt.bodies.base import BodyError, BodySpec, make_body
 from swarmrt.bodies.diffdrive import DiffDrive, motor_units
-from swarmrt.bodies.fake_khepera import FakeKheperas, LinkFaults
+from swarmrt.worlds.fake_khepera import FakeKheperas, LinkFaults
 from swarmrt.bodies.khepera import IR_RANGE
 from swarmrt.bodies.khepera_bridge import RING_ORDER, KheperaBridge, ir_distance, ir_intensity, wheel_units
 from swarmrt.commands import Velocity, Wheels

@@ -26,7 +26,7 @@ import pytest
 from live_harness import running_hub, wait_for
 from swarmrt.bodies import agent_protocol as p
 from swarmrt.bodies.diffdrive import DiffDrive, motor_units
-from swarmrt.bodies.fake_khepera import FakeKheperas, truth_name
+from swarmrt.worlds.fake_khepera import FakeKheperas, truth_name
 from swarmrt.bodies.khepera_bridge import KheperaBridge
 from swarmrt.commands import Wheels
 from swarmrt.bodies.pose_stream import PoseStreamError, decode

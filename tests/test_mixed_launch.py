@@ -32,7 +32,7 @@ from live_harness import wait_for
 from rerun.chunk import RrdReader
 
 from swarmrt.bodies import agent_protocol as proto
-from swarmrt.bodies.fake_khepera import FakeKheperas, truth_name
+from swarmrt.worlds.fake_khepera import FakeKheperas, truth_name
 from swarmrt.bundled import SCRIPTS
 from swarmrt.config import validate
 from swarmrt.drivers.live import launcher as launcher_module

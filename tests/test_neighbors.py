@@ -139,3 +139,13 @@ def test_a_broadcast_that_can_never_be_sent_raises_at_the_call(probe):
     assert probe.runtime.failure is None
     assert len(refused) == 3
     assert [m.value for m in sent.messages] == ["fine"]
+
+
+def test_the_runtime_is_the_host_its_services_are_written_against(probe):
+    # Neighbours, stigmergy and swarms know the runtime only as a Host (swarmrt/runtime/host.py):
+    # a member renamed on one side and not the other fails here, not in a robot's step.
+    from swarmrt.runtime.host import Host, SwarmMembership
+
+    assert isinstance(probe.runtime, Host) and isinstance(probe.runtime.swarms, SwarmMembership)
+    del probe.runtime.step_count  # the check reads every member: without one the runtime is no Host
+    assert not isinstance(probe.runtime, Host)

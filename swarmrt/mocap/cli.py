@@ -31,7 +31,7 @@ def _untrack(text: str) -> tuple[str, float, float]:
 
 
 def cmd_fake_mocap(args: argparse.Namespace) -> int:
-    from swarmrt.drivers.live.process import stop_on_signals
+    from swarmrt.cli_common import stop_on_signals
     from swarmrt.mocap.fake_motive import FakeMotive, TruthListener, circle
 
     stop = stop_on_signals()

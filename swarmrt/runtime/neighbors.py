@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Callable, Iterator, NamedTuple
+from typing import Any, Callable, Iterator, NamedTuple
 
+from swarmrt.runtime.host import Host
 from swarmrt.runtime.messages import Broadcast, freeze
-
-if TYPE_CHECKING:
-    from swarmrt.runtime.robot import RobotRuntime
 
 
 class Neighbor(NamedTuple):
@@ -19,7 +17,7 @@ class Neighbor(NamedTuple):
 class NeighborSet:
     """A read-only set of neighbors with Buzz's query methods; `filter`, `kin` and `nonkin` return new sets."""
 
-    def __init__(self, table: dict[int, Neighbor], host: RobotRuntime) -> None:
+    def __init__(self, table: dict[int, Neighbor], host: Host) -> None:
         self._table = table
         self._host = host
 
@@ -75,7 +73,7 @@ class NeighborSet:
 class Neighbors(NeighborSet):
     """This step's neighbors plus the broadcast/listen channel (Buzz's neighbors.broadcast)."""
 
-    def __init__(self, host: RobotRuntime) -> None:
+    def __init__(self, host: Host) -> None:
         super().__init__({}, host)
         self._listeners: dict[str, Callable[[str, Any, int], None]] = {}
 

@@ -16,15 +16,13 @@ deliberate fixes:
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any, Callable, Iterator, NamedTuple
+from typing import Any, Callable, Iterator, NamedTuple
 
 from swarmrt.runtime import speedups
+from swarmrt.runtime.host import Host
 from swarmrt.runtime.messages import MAX_TIMESTAMP, Entry, Message, PutRun, StigPut, StigQuery, freeze
 
 _new_tuple = tuple.__new__  # a named tuple from a tuple of exactly its fields
-
-if TYPE_CHECKING:
-    from swarmrt.runtime.robot import RobotRuntime
 
 # Forwarded-query ids are forgotten after this many steps; a query's sweep of
 # the swarm takes one step per hop, so this bounds swarms to 200 hops across.
@@ -100,7 +98,7 @@ def _as_received(entry: Entry) -> Entry:
 
 
 class VirtualStigmergy:
-    def __init__(self, vid: int, host: RobotRuntime) -> None:
+    def __init__(self, vid: int, host: Host) -> None:
         self.vid = vid
         self._host = host
         # Read by the runtime's receive loop to skip copies of what this robot already has;

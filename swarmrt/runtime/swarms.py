@@ -7,12 +7,10 @@ neighbor is in, and forgets a membership after `EXPIRY_STEPS` without news.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Callable
+from typing import Any, Callable
 
+from swarmrt.runtime.host import Host
 from swarmrt.runtime.messages import SwarmJoin, SwarmLeave, SwarmList
-
-if TYPE_CHECKING:
-    from swarmrt.runtime.robot import RobotRuntime
 
 LIST_EVERY = 10
 EXPIRY_STEPS = 50
@@ -59,7 +57,7 @@ class Swarm:
 
 
 class Swarms:
-    def __init__(self, host: RobotRuntime) -> None:
+    def __init__(self, host: Host) -> None:
         self._host = host
         self.mine: set[int] = set()
         self.executing: list[int] = []

@@ -2,6 +2,8 @@
 
 `WORLD_KINDS` is the one registry of world kinds, keyed by `world.kind`; each
 kind's options are its section class in `swarmrt.config` (`WORLD_SECTIONS`).
+`fake_khepera` puts a kinematic world behind the on-robot agent's protocol: Khepera
+IVs to drive the real-robot bridge against (`swarmrt fake-khepera`).
 """
 
 from __future__ import annotations

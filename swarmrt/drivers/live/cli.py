@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any, Iterator
 
 from swarmrt.bodies import Body, BodyError
 from swarmrt.bundled import HUB_PROFILES, RUN_CONFIGS, SCRIPTS
-from swarmrt.cli_common import add_run_options, config_overrides, file_or_builtin, print_summary, run_handler
+from swarmrt.cli_common import add_run_options, config_overrides, file_or_builtin, print_summary, run_handler, stop_on_signals
 from swarmrt.config import Config, ConfigError, load_config
 from swarmrt.drivers.live import DEFAULT_ENDPOINT, DEFAULT_SWARM
 from swarmrt.recorder import Sink
@@ -157,7 +157,7 @@ def _local_body(args: argparse.Namespace, config: Config) -> Body | None:
 
 
 def cmd_robot(args: argparse.Namespace) -> int:
-    from swarmrt.drivers.live.process import die_with_launcher, stop_on_signals
+    from swarmrt.drivers.live.process import die_with_launcher
     from swarmrt.drivers.live.robot_process import RobotProcess
     from swarmrt.drivers.live.session import Keys
     from swarmrt.runtime import Script
@@ -184,7 +184,6 @@ def cmd_robot(args: argparse.Namespace) -> int:
 
 def cmd_router(args: argparse.Namespace) -> int:
     """Route between this machine's robots and the hub's router until SIGINT / SIGTERM."""
-    from swarmrt.drivers.live.process import stop_on_signals
     from swarmrt.drivers.live.session import open_router
 
     stop = stop_on_signals()
@@ -205,7 +204,7 @@ def _ids(text: str | None) -> list[int] | None:
 
 
 def cmd_world(args: argparse.Namespace) -> int:
-    from swarmrt.drivers.live.process import die_with_launcher, stop_on_signals
+    from swarmrt.drivers.live.process import die_with_launcher
     from swarmrt.drivers.live.session import Keys
     from swarmrt.drivers.live.world_process import WorldProcess
 
@@ -221,7 +220,7 @@ def cmd_world(args: argparse.Namespace) -> int:
 
 def cmd_mocap(args: argparse.Namespace) -> int:
     from swarmrt.drivers.live.mocap_process import MocapProcess
-    from swarmrt.drivers.live.process import die_with_launcher, stop_on_signals
+    from swarmrt.drivers.live.process import die_with_launcher
     from swarmrt.drivers.live.session import Keys
     from swarmrt.mocap.config import load_mocap_config
 
@@ -234,9 +233,8 @@ def cmd_mocap(args: argparse.Namespace) -> int:
 
 def cmd_fake_khepera(args: argparse.Namespace) -> int:
     from swarmrt.bodies.agent_protocol import load_key
-    from swarmrt.bodies.fake_khepera import FakeKheperas, LinkFaults
+    from swarmrt.worlds.fake_khepera import FakeKheperas, LinkFaults
     from swarmrt.bodies.pose_stream import parse_address
-    from swarmrt.drivers.live.process import stop_on_signals
 
     if args.robots < 1:
         raise ConfigError(f"--robots: at least 1, got {args.robots}")

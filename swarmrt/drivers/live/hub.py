@@ -265,7 +265,7 @@ def format_counters(counters: dict[str, int]) -> str:
 
 def serve(config: HubConfig, security: dict[str, Any] | None = None, duration: float | None = None) -> int:
     """Run a hub in the foreground until SIGINT/SIGTERM (or `duration` s); print the counters on exit."""
-    from swarmrt.drivers.live.process import stop_on_signals
+    from swarmrt.cli_common import stop_on_signals
 
     stop = stop_on_signals()
     if duration is not None:

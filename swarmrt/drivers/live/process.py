@@ -1,4 +1,4 @@
-"""What every live process does the same way: stop on a signal, die with its launcher, learn the start time."""
+"""What every live process does the same way: die with its launcher, learn the start time, sleep to a deadline."""
 
 from __future__ import annotations
 
@@ -19,14 +19,6 @@ LAUNCHER_PID_ENV = "SWARMRT_LAUNCHER_PID"
 _PR_SET_PDEATHSIG = 1
 # How often a process waiting for the start asks the launcher again.
 _START_POLL = 0.1
-
-
-def stop_on_signals() -> threading.Event:
-    """An event set by SIGINT or SIGTERM (the process then ends its loop and exits cleanly)."""
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
-    return stop
 
 
 def die_with_launcher() -> None:

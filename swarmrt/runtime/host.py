@@ -1,0 +1,41 @@
+"""What a robot's services (neighbours, stigmergy, swarms) use of the runtime that holds them.
+
+`RobotRuntime` is the one host. Each service holds it as a `Host`, so no service imports
+the runtime, and this page is the whole contract between them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, Protocol, runtime_checkable
+
+from swarmrt.runtime.messages import Message
+
+
+@runtime_checkable
+class SwarmMembership(Protocol):
+    def executing_members(self) -> set[int]:
+        """The robots (this one included, if a member) of the swarm whose `exec` is running; raises outside one."""
+        ...
+
+
+@runtime_checkable
+class Host(Protocol):
+    id: int  # this robot's id
+    time: float  # s, the time of the step being run
+    step_count: int  # the step being run, from 0
+    swarms: SwarmMembership
+
+    def send(self, message: Message, replaces: Any = None, best_effort: bool = False, encoded: bytes | None = None,
+             entry: Any = None) -> None:
+        """Queue `message` for the next packet (`RobotRuntime.send`)."""
+        ...
+
+    def relay(self, vid: int, keys: tuple, indices: list[int], start: int, messages: tuple[Message, ...],
+              encoded: Sequence[bytes | None], entries: tuple, put_type: type | None = None) -> None:
+        """Queue, best effort, the PUTs a stigmergy stored from a received run (`RobotRuntime.relay`)."""
+        ...
+
+    def next_query_serial(self) -> int:
+        """A number this robot has not given a query before."""
+        ...
