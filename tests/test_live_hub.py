@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 import time
 
 import pytest
 from live_harness import packet, running_hub, wait_for
 
 from swarmrt.drivers.live import wire
-from swarmrt.drivers.live.session import Keys, open_client
+from swarmrt.drivers.live.session import Keys, free_loopback_port, open_client
 
 KEYS = Keys("hubtest")
 
@@ -132,3 +135,13 @@ def test_deliveries_released_well_after_their_due_time_are_counted_late():
         heapq.heappush(hub._due, (due, next(hub._order), 1, 0, due - 0.1, b"packet"))
     hub._release(session, now=10.5 + 0.002 + LATE / 2)  # the first one LATE behind, the second in time
     assert hub.counters["delivered"] == 2 and hub.counters["late"] == 1 and sent == [KEYS.of("rx", 1).replace("hubtest", "default")]
+
+
+def test_an_empty_zenoh_runtime_variable_is_a_one_line_error_not_a_zenoh_panic():
+    env = os.environ | {"ZENOH_RUNTIME": ""}
+    listen = f"tcp/127.0.0.1:{free_loopback_port()}"
+    done = subprocess.run([sys.executable, "-m", "swarmrt.cli", "hub", "--listen", listen, "--duration", "5"],
+                          env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines()[-1].startswith("swarmrt: error: the environment variable ZENOH_RUNTIME is set but empty")
+    assert "panic" not in done.stderr

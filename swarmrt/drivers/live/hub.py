@@ -109,7 +109,8 @@ class Hub:
         self.n_robots = config.hub.robots
         self.link = LinkModel(config.link, self.n_robots, generator(config.hub.seed, "link"))
         self.counters: Counter[str] = Counter({name: 0 for name in COUNTER_NAMES})
-        self._security = security
+        # Made here, so that a bad setting is an error before the hub says it listens.
+        self._zenoh_config = zenoh_config("router", listen=self.config.hub.listen, extra=security)
         self._poses = np.zeros((self.n_robots, 3))
         self._poses[:, 0] = _NOWHERE * np.arange(1, self.n_robots + 1)
         self._incoming: deque[tuple[str, str, bytes, float]] = deque()
@@ -123,8 +124,7 @@ class Hub:
 
     def run(self, stop: threading.Event, ready: threading.Event | None = None) -> Counter[str]:
         """Open the router, serve until `stop` is set, publish and return the final counters."""
-        config = zenoh_config("router", listen=self.config.hub.listen, extra=self._security)
-        with zenoh.open(config) as session:
+        with zenoh.open(self._zenoh_config) as session:
             tx = session.declare_subscriber(self.keys.of("tx"), self._on_sample("tx"))
             pose = session.declare_subscriber(self.keys.of("pose"), self._on_sample("pose"))
             if ready is not None:
@@ -268,9 +268,11 @@ def serve(config: HubConfig, security: dict[str, Any] | None = None, duration: f
     from swarmrt.cli_common import stop_on_signals
 
     stop = stop_on_signals()
-    if duration is not None:
-        threading.Timer(duration, stop.set).start()
     hub = Hub(config, security)
+    if duration is not None:
+        timer = threading.Timer(duration, stop.set)
+        timer.daemon = True  # a hub that fails does not wait out its duration
+        timer.start()
     print(f"swarmrt hub: swarm {hub.keys.swarm!r}, listening on {', '.join(config.hub.listen)}", file=sys.stderr, flush=True)
     counters = hub.run(stop)
     print(f"swarmrt hub: {format_counters(counters)}", flush=True)

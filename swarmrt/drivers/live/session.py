@@ -8,6 +8,7 @@ network. The hub is a Zenoh router; every other process is a client of it.
 from __future__ import annotations
 
 import json
+import os
 import socket
 import threading
 from dataclasses import dataclass
@@ -15,6 +16,7 @@ from pathlib import Path
 
 import zenoh
 
+from swarmrt.config import ConfigError
 from swarmrt.drivers.live import DEFAULT_ENDPOINT, DEFAULT_SWARM
 
 __all__ = ["DEFAULT_ENDPOINT", "DEFAULT_SWARM", "Keys", "Tls", "client_tls", "free_loopback_port", "open_client", "open_router", "read_credentials", "robot_id_of", "zenoh_config"]
@@ -137,6 +139,10 @@ def zenoh_config(
     """
     if mode not in ("router", "client"):
         raise ValueError(f'mode must be "router" or "client", got {mode!r}')
+    if os.environ.get("ZENOH_RUNTIME", "unset").strip() == "":
+        # Zenoh reads it when its first session opens, and panics on an empty one with a Rust backtrace.
+        raise ConfigError("the environment variable ZENOH_RUNTIME is set but empty, which Zenoh cannot start with: "
+                          "unset it, or give Zenoh's runtime settings, e.g. ZENOH_RUNTIME='(app: (worker_threads: 2))'")
     config = zenoh.Config()
     settings: dict[str, object] = {
         "mode": mode,
