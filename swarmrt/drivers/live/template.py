@@ -22,6 +22,7 @@ from swarmrt.drivers.live.process import LAUNCHER_PID_ENV
 # How often the template looks for ended children while waiting for requests.
 _REAP_PERIOD = 0.05
 _END_GRACE = 2.0  # s a child gets to end after SIGTERM when the template ends
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 
 
 def _preload(script: str, rerun: bool) -> None:
@@ -57,6 +58,7 @@ def _child(argv: list[str], env: dict[str, str], control: tuple[int, int]) -> No
         sys.stdout = open(os.devnull, "w")
         for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGCHLD):
             signal.signal(signum, signal.SIG_DFL)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)  # a stop sent meanwhile ends the child now
         os.environ.clear()
         os.environ.update(env)
         os.environ[LAUNCHER_PID_ENV] = str(os.getppid())  # die with the template, which dies with the launcher
@@ -98,10 +100,16 @@ def _serve(requests: IO[str], replies: IO[str]) -> None:
             while "\n" in buffer:
                 line, buffer = buffer.split("\n", 1)
                 request = json.loads(line)
-                pid = os.fork()
-                if pid == 0:
-                    _child(request["argv"], request["env"], control)
-                children.add(pid)
+                # Held back until the child has its own handlers: the template's (sys.exit) would run in
+                # the child's after-fork hooks, which print it as an ignored exception.
+                signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+                try:
+                    pid = os.fork()
+                    if pid == 0:
+                        _child(request["argv"], request["env"], control)
+                    children.add(pid)
+                finally:
+                    signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
                 replies.write(json.dumps({"pid": pid}) + "\n")
                 replies.flush()
     finally:
