@@ -15,12 +15,11 @@ from contextlib import contextmanager
 from types import ModuleType
 from typing import Any
 
+compiled: ModuleType | None  # the C module itself, where built
 try:
-    from swarmrt.runtime import _speedups
+    from swarmrt.runtime import _speedups as compiled
 except ImportError:
-    _speedups = None
-
-compiled: ModuleType | None = _speedups  # the C module itself, where built
+    compiled = None
 BUILT: bool = compiled is not None
 
 # (module name, attribute, Python path) of every binding made, in the order made
