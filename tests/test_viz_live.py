@@ -4,9 +4,14 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import threading
+import warnings
 from pathlib import Path
 
+import numpy as np
 import pytest
+import rerun as rr
+from rerun.chunk import RrdReader
 
 import swarmrt.viz.processes as processes
 from swarmrt.viz.processes import LOOPBACK, Collector, rerun_environment, serve_web_viewer, stop
@@ -65,3 +70,41 @@ def test_a_rerun_process_that_ignores_sigint_is_killed_and_says_so(monkeypatch, 
             process.kill()
             process.wait()
         process.stdout.close()
+
+
+def test_a_closed_collector_has_written_every_row_its_senders_flushed(tmp_path):
+    """Stopped the moment the sender's flush returned, the collector dropped up to 5 % of the last rows."""
+    rrd, sent = tmp_path / "burst.rrd", 0
+    with Collector(rrd) as collector:
+        recording = rr.RecordingStream("swarmrt", recording_id="burst")
+        recording.connect_grpc(collector.url)
+        for batch in range(200):
+            times = np.arange(2000, dtype=float) + batch * 2000
+            recording.send_columns(f"burst/{batch % 20}", [rr.TimeColumn("wall_time", timestamp=times)], rr.Scalars.columns(scalars=times))
+            sent += len(times)
+        recording.flush(timeout_sec=10)
+        recording.disconnect()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a streaming collector writes no footer
+        chunks = list(RrdReader(rrd).stream().to_chunks())
+    assert sum(chunk.num_rows for chunk in chunks if chunk.entity_path.startswith("/burst/") and not chunk.is_static) == sent
+
+
+def test_a_collector_file_that_keeps_growing_is_given_up_on_and_said_so(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(processes, "_WRITTEN_TIMEOUT", 0.6)
+    path, done = tmp_path / "growing.rrd", threading.Event()
+
+    def grow() -> None:
+        with path.open("ab") as file:
+            while not done.wait(0.02):
+                file.write(b"x")
+                file.flush()
+
+    writer = threading.Thread(target=grow)
+    writer.start()
+    try:
+        processes._wait_until_written(path)
+    finally:
+        done.set()
+        writer.join()
+    assert f"{path} was still growing 0.6 s after its senders closed" in capsys.readouterr().err

@@ -21,6 +21,9 @@ from urllib.parse import quote
 LOOPBACK = "127.0.0.1"
 _READY_TIMEOUT = 10.0  # s a fresh rerun process gets to open its port
 _STOP_TIMEOUT = 5.0  # s a rerun process gets to write its file after SIGINT
+_WRITTEN_QUIET = 0.5  # s a collector's file must keep its size before the collector is stopped
+_WRITTEN_TIMEOUT = 10.0  # s the longest a closing collector waits for its file to keep its size
+_WRITTEN_POLL = 0.05  # s between two looks at the file's size
 
 
 def rerun_environment() -> dict[str, str]:
@@ -107,6 +110,31 @@ def stop(process: subprocess.Popen) -> None:
                   "a file it was saving may miss its last rows", file=sys.stderr)
 
 
+def _wait_until_written(path: Path) -> None:
+    """Return once `path` has kept its size for _WRITTEN_QUIET s (at most _WRITTEN_TIMEOUT s).
+
+    A collector writes what it receives as it comes, but SIGINT drops what it has received
+    and not yet written: stopped the moment its last sender's flush returned, it lost up to
+    5 % of the rows sent last (3 bursts of 600,000 rows lost 22,000, 0 and 32,000).
+    """
+    def size() -> int:
+        try:
+            return path.stat().st_size
+        except FileNotFoundError:  # nothing received yet
+            return -1
+
+    last, since, deadline = size(), time.monotonic(), time.monotonic() + _WRITTEN_TIMEOUT
+    while time.monotonic() - since < _WRITTEN_QUIET:
+        if time.monotonic() > deadline:
+            print(f"swarmrt: {path} was still growing {_WRITTEN_TIMEOUT:g} s after its senders closed; "
+                  "stopping its collector anyway", file=sys.stderr)
+            return
+        time.sleep(_WRITTEN_POLL)
+        now = size()
+        if now != last:
+            last, since = now, time.monotonic()
+
+
 class Collector:
     """One gRPC server on 127.0.0.1 that every process of a live run logs into; it saves one .rrd.
 
@@ -132,6 +160,9 @@ class Collector:
         return self.process.pid
 
     def close(self) -> None:
+        """Stop the collector once it has written everything sent to it: call it after every sender flushed."""
+        if self.process.poll() is None:
+            _wait_until_written(self.rrd)
         stop(self.process)
 
     def __enter__(self) -> "Collector":
