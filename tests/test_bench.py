@@ -20,9 +20,10 @@ def test_quick_bench_writes_a_row_set_per_section(tmp_path: Path, capsys) -> Non
     assert all(isinstance(row["value"], float | int) and row["value"] > 0 for row in measured)
     sections = {row["benchmark"].split(".")[0] for row in rows}
     assert {"lockstep", "control", "physics"} <= sections
-    # What it ran on, and how loaded that was before and after (a loaded machine moves the rates).
+    # What it ran on, how loaded and how fast one core was, before and after (both move the rates).
     machine = {row["metric"]: row["value"] for row in rows if row["benchmark"] == "machine"}
     assert machine["cores"] >= 1 and {"load average (1 min) at start", "load average (1 min) at end"} <= set(machine)
+    assert machine["yardstick at start: one core, Python"] > 0 and machine["yardstick at end: one core, Python"] > 0
     printed = capsys.readouterr().out
     assert "robot-steps/s" in printed and "real-time factor" in printed
 
@@ -45,3 +46,15 @@ def test_live_scale_counts_each_threads_growth_between_two_readings() -> None:
     before = {("robot python", 10): 2.0, ("robot zenoh", 11): 1.0, ("hub", 20): 5.0, ("robot python", 12): 3.0}
     after = {("robot python", 10): 2.5, ("robot zenoh", 11): 1.25, ("hub", 20): 5.5, ("robot zenoh", 13): 0.25}
     assert _cpu_between(before, after) == {"robot python": 0.5, "robot zenoh": 0.5, "hub": 0.5}
+
+
+def test_machine_rows_are_asked_for_at_the_start_or_the_end() -> None:
+    from swarmrt.bench import machine
+
+    assert [row["metric"] for row in machine.rows("end")] == ["load average (1 min) at end", "yardstick at end: one core, Python"]
+    try:
+        machine.rows("middle")
+    except ValueError as error:
+        assert "middle" in str(error)
+    else:
+        raise AssertionError("an unknown moment must be refused")

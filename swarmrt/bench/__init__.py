@@ -8,10 +8,11 @@ unit and target. Medians over repeats, all measured in the same run.
 from __future__ import annotations
 
 import importlib
-import os
 import sys
 import time
 from typing import Any, TextIO
+
+from swarmrt.bench import machine
 
 SECTIONS = ("runtime", "control", "physics", "hub", "security", "viz", "mocap", "live-scale")
 
@@ -33,8 +34,8 @@ def run_all(quick: bool = False, only: list[str] | None = None) -> list[dict[str
     unknown = set(only or ()) - set(SECTIONS)
     if unknown:
         raise SystemExit(f"swarmrt bench: unknown section(s) {sorted(unknown)}; choose from {list(SECTIONS)}")
-    # What the figures were measured on, and how busy it was: a loaded machine moves wall-clock rates, not ratios.
-    rows: list[dict[str, Any]] = [_machine_row("cores", os.cpu_count() or 0, ""), _machine_row("load average (1 min) at start", os.getloadavg()[0], "")]
+    # What the figures were measured on, how busy and how fast it was: wall-clock rates move with both, ratios do not.
+    rows = machine.rows("start")
     for name in only or SECTIONS:
         try:
             module = f"swarmrt.bench.{name.replace('-', '_')}"
@@ -48,10 +49,6 @@ def run_all(quick: bool = False, only: list[str] | None = None) -> list[dict[str
         section_rows = section.run(quick=quick)
         print(f"   ({time.perf_counter() - started:.1f} s)", file=sys.stderr, flush=True)
         rows.extend(section_rows)
-    rows.append(_machine_row("load average (1 min) at end", os.getloadavg()[0], ""))
+    rows.extend(machine.rows("end"))
     print_table(rows)
     return rows
-
-
-def _machine_row(metric: str, value: float, unit: str) -> dict[str, Any]:
-    return dict(benchmark="machine", n=0, metric=metric, value=float(value), unit=unit, target="")
