@@ -70,6 +70,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import IntEnum
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
@@ -463,7 +464,7 @@ def _lexicographic(
         if len(G) == 0:
             violations.append(-np.inf)
             continue
-        i, j = np.triu_indices(len(G), 1)
+        i, j = _pairs(len(G))
         points = _vertices(np.vstack([A, G[i] - G[j]]), np.concatenate([b, h[i] - h[j]]), A, b)
         t = float(np.max(h[None, :] - points @ G.T, axis=1).min())
         violations.append(t)
@@ -489,7 +490,7 @@ def _meets(u: np.ndarray, level: tuple[np.ndarray, np.ndarray], tolerance: float
 
 def _vertices(lines: np.ndarray, offsets: np.ndarray, A: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Where two of the lines `lines . u = offsets` meet, inside the polygon A u >= b."""
-    i, j = np.triu_indices(len(lines), 1)
+    i, j = _pairs(len(lines))
     determinant = lines[i, 0] * lines[j, 1] - lines[i, 1] * lines[j, 0]
     crossing = np.abs(determinant) > 1e-12
     i, j, determinant = i[crossing], j[crossing], determinant[crossing]
@@ -500,8 +501,17 @@ def _vertices(lines: np.ndarray, offsets: np.ndarray, A: np.ndarray, b: np.ndarr
     return points[_inside(points, A, b)]
 
 
+@lru_cache(maxsize=256)
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """np.triu_indices(n, 1), read-only, once per n: it builds an n x n mask at every call, which
+    was a third of `_vertices` in a controller step."""
+    i, j = np.triu_indices(n, 1)
+    i.flags.writeable = j.flags.writeable = False
+    return i, j
+
+
 def _inside(points: np.ndarray, A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.all(points @ A.T >= b - _GEOMETRY_TOLERANCE, axis=1)
+    return (points @ A.T >= b - _GEOMETRY_TOLERANCE).all(axis=1)  # the method: np.all's wrapper costs more here
 
 
 def _dense_solver(rows: int) -> osqp.OSQP:
