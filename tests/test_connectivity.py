@@ -1,6 +1,7 @@
 """Edge weights, Laplacian spectrum, lambda2 gradient and delay heuristic (swarmrt.control.connectivity)."""
 
 import numpy as np
+import scipy.linalg
 import pytest
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial.distance import pdist, squareform
@@ -147,6 +148,24 @@ def test_the_value_alone_is_fiedlers_value_to_the_last_bit():
         for spread in (0.3, 0.6, 1.2):  # dense, connected at the edge, mostly disconnected
             weights = edge_weights(squareform(pdist(rng.uniform(0.0, spread * np.sqrt(n), size=(n, 2)))), R)
             assert fiedler_value(weights) == fiedler(weights)[0]
+
+
+def test_the_eigenpairs_are_eighs_to_the_last_bit():
+    # The controller's cluster and fiedler() call LAPACK as scipy.linalg.eigh does, without its checks.
+    rng = np.random.default_rng(13)
+    for n in [2, 3, 5, 10, 37]:
+        for spread in (0.3, 0.6, 1.2):
+            weights = edge_weights(squareform(pdist(rng.uniform(0.0, spread * np.sqrt(n), size=(n, 2)))), R)
+            L = laplacian(weights)
+            last = min(3, n - 1)
+            values, vectors = scipy.linalg.eigh(L, subset_by_index=[1, last], check_finite=False)
+            keep = values <= values[0] + 0.05
+            cluster_values, cluster_vectors = eigen_cluster(weights, gap=0.05)
+            assert np.array_equal(cluster_values, np.maximum(values[keep], 0.0))
+            assert np.array_equal(np.abs(cluster_vectors), np.abs(vectors[:, keep]))  # up to each vector's sign
+            value, vector = scipy.linalg.eigh(L, subset_by_index=[1, 1], check_finite=False)
+            assert fiedler(weights, method="dense")[0] == max(float(value[0]), 0.0)
+            assert np.array_equal(np.abs(fiedler(weights, method="dense")[1]), np.abs(vector[:, 0]))
 
 
 def test_sparse_method_on_disconnected_graph():

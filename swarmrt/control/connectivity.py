@@ -10,7 +10,6 @@ from functools import cache
 from typing import Literal
 
 import numpy as np
-import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 from scipy.linalg import lapack
@@ -78,8 +77,24 @@ def _orient(vector: np.ndarray) -> np.ndarray:
 
 
 def _dense_second_eigenpair(L: np.ndarray) -> tuple[float, np.ndarray]:
-    values, vectors = scipy.linalg.eigh(L, subset_by_index=[1, 1], check_finite=False)
+    values, vectors = _dense_eigenpairs(L, 1, 1)
     return values[0], vectors[:, 0]
+
+
+def _dense_eigenpairs(L: np.ndarray, first: int, last: int, vectors: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues first..last (0-based, ascending) of the symmetric L, and their unit vectors if asked.
+
+    `scipy.linalg.eigh(L, subset_by_index=[first, last])` bit for bit: LAPACK's dsyevr called
+    as eigh calls it, without eigh's per-call checks and workspace query, which cost a robot's
+    controller step more than the 10 x 10 solve itself. Without `vectors`, dsyevr still finds the
+    values by bisection, so they are the same floats.
+    """
+    lwork, liwork = _syevr_workspace(L.shape[0])
+    values, found_vectors, found, _, info = lapack.dsyevr(L, compute_v=int(vectors), range="I", il=first + 1, iu=last + 1,
+                                                          lwork=lwork, liwork=liwork, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"dsyevr failed (info={info})")
+    return values[:found], found_vectors[:, :found]
 
 
 def _sparse_second_eigenpair(L: np.ndarray) -> tuple[float, np.ndarray]:
@@ -144,10 +159,7 @@ def fiedler_value(weights: np.ndarray) -> float:
         return 0.0
     if n > 3 and n >= SPARSE_EIGEN_MIN_N:
         return fiedler(weights)[0]
-    lwork, liwork = _syevr_workspace(n)
-    values, _, _, _, info = lapack.dsyevr(L, compute_v=0, range="I", il=2, iu=2, lwork=lwork, liwork=liwork, lower=1)
-    if info != 0:
-        raise np.linalg.LinAlgError(f"dsyevr failed (info={info})")
+    values, _ = _dense_eigenpairs(L, 1, 1, vectors=False)
     return max(float(values[0]), 0.0)
 
 
@@ -166,7 +178,7 @@ def eigen_cluster(weights: np.ndarray, gap: float, max_count: int = 3) -> tuple[
     if n < 2:
         return np.zeros(1), np.zeros((n, 1))
     last = 1 if gap == 0 else min(max_count, n - 1)
-    values, vectors = scipy.linalg.eigh(L, subset_by_index=[1, last], check_finite=False)
+    values, vectors = _dense_eigenpairs(L, 1, last)
     keep = values <= values[0] + gap
     vectors = np.column_stack([_orient(vector) for vector in vectors[:, keep].T])
     return np.maximum(values[keep], 0.0), vectors
