@@ -77,17 +77,14 @@ def make_capture(config: MocapConfig, observe: Observe, on_error: Callable[[str]
     return PoseStreamCapture(config.source, frame, observe)
 
 
-class NatNetCapture:
-    """A NatNet unicast client (the `natnet` package) in its own threads, reconnecting until closed."""
+class _CaptureThread:
+    """What both clients share: `_run` in a daemon thread from `start()` until `close()`, and their counters."""
 
-    def __init__(self, source: NatNetSource, frame: ArenaFrame, observe: Observe, on_error: Callable[[str], None]) -> None:
-        self.source, self.frame, self._observe, self._on_error = source, frame, observe, on_error
-        self._names: dict[int, str] = {}
-        self._clock = CaptureClock()
+    def __init__(self, thread_name: str, counters: dict[str, int], join_timeout: float) -> None:
         self._closed = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="natnet-client", daemon=True)
-        self._counters = {"frames": 0, "connects": 0, "connect_timeouts": 0, "connect_errors": 0, "receive_errors": 0,
-                          "unnamed_bodies": 0}
+        self._thread = threading.Thread(target=self._run, name=thread_name, daemon=True)
+        self._counters = counters
+        self._join_timeout = join_timeout  # how long close() waits for `_run` to see it
 
     def start(self) -> None:
         self._thread.start()
@@ -97,7 +94,22 @@ class NatNetCapture:
 
     def close(self) -> None:
         self._closed.set()
-        self._thread.join(self.source.connect_timeout + 2)
+        self._thread.join(self._join_timeout)
+
+    def _run(self) -> None:
+        raise NotImplementedError
+
+
+class NatNetCapture(_CaptureThread):
+    """A NatNet unicast client (the `natnet` package) in its own threads, reconnecting until closed."""
+
+    def __init__(self, source: NatNetSource, frame: ArenaFrame, observe: Observe, on_error: Callable[[str], None]) -> None:
+        self.source, self.frame, self._observe, self._on_error = source, frame, observe, on_error
+        self._names: dict[int, str] = {}
+        self._clock = CaptureClock()
+        counters = {"frames": 0, "connects": 0, "connect_timeouts": 0, "connect_errors": 0, "receive_errors": 0,
+                    "unnamed_bodies": 0}
+        super().__init__("natnet-client", counters, join_timeout=source.connect_timeout + 2)
 
     def _run(self) -> None:
         while not self._closed.is_set():
@@ -176,7 +188,7 @@ def _unicast_client(source: NatNetSource):
                          command_port=source.command_port, use_multicast=False)
 
 
-class PoseStreamCapture:
+class PoseStreamCapture(_CaptureThread):
     """Receives blabbermouth pose-stream datagrams on `source.listen` in a thread."""
 
     def __init__(self, source: PoseStreamSource, frame: ArenaFrame, observe: Observe) -> None:
@@ -185,23 +197,14 @@ class PoseStreamCapture:
         self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._socket.bind((host, port))
         self._socket.settimeout(0.2)
-        self._closed = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="pose-stream", daemon=True)
-        self._counters = {"frames": 0, "frames_malformed": 0}
+        super().__init__("pose-stream", {"frames": 0, "frames_malformed": 0}, join_timeout=2.0)
 
     @property
     def address(self) -> tuple[str, int]:
         return self._socket.getsockname()
 
-    def start(self) -> None:
-        self._thread.start()
-
-    def counters(self) -> dict[str, int]:
-        return dict(self._counters)
-
     def close(self) -> None:
-        self._closed.set()
-        self._thread.join(2)
+        super().close()
         self._socket.close()
 
     def _run(self) -> None:
