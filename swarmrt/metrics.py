@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.distance import cdist, pdist, squareform
+from scipy.spatial.distance import cdist, pdist
 
 from swarmrt.config import Config
-from swarmrt.control.connectivity import edge_weights, fiedler_value
+from swarmrt.control.connectivity import pair_indices, pair_lambda2
 from swarmrt.control.coverage import arena_polygon, covered_area
 
 _CDIST_MAX_N = 50  # see SwarmMetrics._gaps
@@ -27,16 +27,17 @@ class SwarmMetrics:
         arena = config.world.arena
         self.arena = None if arena == "none" or self.sensing_radius is None else arena_polygon(*arena)
         self._previous: np.ndarray | None = None
-        self._pairs = np.triu_indices(0, 1)  # (i, j) with i < j, pdist's order, for the last N seen
 
     def __call__(self, poses: np.ndarray) -> dict[str, float]:
         positions = poses[:, :2]
-        moved = 0.0 if self._previous is None else float(np.linalg.norm(positions - self._previous, axis=1).mean())
+        moved = 0.0
+        if self._previous is not None:
+            step = positions - self._previous
+            moved = float(np.sqrt(np.add.reduce(step * step, axis=1)).mean())  # np.linalg.norm(step, axis=1)'s floats
         self._previous = positions.copy()
         gaps = self._gaps(positions)  # once, for both lambda2 and the closest pair
         values = {
-            # Weights of the N(N-1)/2 pairs, then the square matrix: the same entries for half the work.
-            "lambda2": fiedler_value(squareform(edge_weights(gaps, self.connection_range))),
+            "lambda2": pair_lambda2(gaps, self.connection_range),
             "min_distance": float(gaps.min()) if gaps.size else float("inf"),
             "mean_speed": moved * self.rate,
         }
@@ -50,6 +51,4 @@ class SwarmMetrics:
         n = len(positions)
         if n > _CDIST_MAX_N:
             return pdist(positions)
-        if len(self._pairs[0]) != n * (n - 1) // 2:
-            self._pairs = np.triu_indices(n, 1)
-        return cdist(positions, positions)[self._pairs]
+        return cdist(positions, positions)[pair_indices(n)]

@@ -18,7 +18,10 @@ from swarmrt.control.connectivity import (
     lambda2_gradient,
     lambda2_gradients,
     laplacian,
+    pair_lambda2,
 )
+from swarmrt.config import validate
+from swarmrt.metrics import SwarmMetrics
 
 R = 1.0
 
@@ -166,6 +169,23 @@ def test_the_eigenpairs_are_eighs_to_the_last_bit():
             value, vector = scipy.linalg.eigh(L, subset_by_index=[1, 1], check_finite=False)
             assert fiedler(weights, method="dense")[0] == max(float(value[0]), 0.0)
             assert np.array_equal(np.abs(fiedler(weights, method="dense")[1]), np.abs(vector[:, 0]))
+
+
+def test_the_swarm_metric_is_the_checked_chain_to_the_last_bit():
+    # pair_lambda2 skips the checks and copies of fiedler_value(squareform(edge_weights(...))).
+    rng = np.random.default_rng(17)
+    for n in [1, 2, 3, 4, 10, 37, SPARSE_EIGEN_MIN_N]:
+        for spread in (0.3, 0.6, 1.2, 3.0):  # the widest leaves most of them apart: lambda2 = 0
+            distances = pdist(rng.uniform(0.0, spread * np.sqrt(n), size=(n, 2)))
+            assert pair_lambda2(distances, 0.8) == fiedler_value(squareform(edge_weights(distances, 0.8)))
+    with pytest.raises(ValueError, match="R must be"):
+        pair_lambda2(np.ones(3), 0.0)
+    metrics = SwarmMetrics(validate({"run": {"robots": 10}}))
+    before, after = rng.uniform(0.0, 2.0, size=(2, 10, 3))
+    metrics(before)
+    values = metrics(after)
+    assert values["mean_speed"] == float(np.linalg.norm(after[:, :2] - before[:, :2], axis=1).mean()) * 10.0
+    assert values["lambda2"] == fiedler_value(edge_weights(squareform(pdist(after[:, :2])), 1.0))
 
 
 def test_sparse_method_on_disconnected_graph():

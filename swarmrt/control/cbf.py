@@ -70,12 +70,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import IntEnum
-from functools import lru_cache
 from typing import Literal
 
 import numpy as np
 import osqp
 import scipy.sparse
+
+from swarmrt.control.connectivity import pair_indices
 
 _VARIABLES = 2
 _RHO = 0.1  # OSQP's default ADMM step, restored on a cold restart
@@ -464,7 +465,7 @@ def _lexicographic(
         if len(G) == 0:
             violations.append(-np.inf)
             continue
-        i, j = _pairs(len(G))
+        i, j = pair_indices(len(G))
         points = _vertices(np.vstack([A, G[i] - G[j]]), np.concatenate([b, h[i] - h[j]]), A, b)
         t = float(np.max(h[None, :] - points @ G.T, axis=1).min())
         violations.append(t)
@@ -490,7 +491,7 @@ def _meets(u: np.ndarray, level: tuple[np.ndarray, np.ndarray], tolerance: float
 
 def _vertices(lines: np.ndarray, offsets: np.ndarray, A: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Where two of the lines `lines . u = offsets` meet, inside the polygon A u >= b."""
-    i, j = _pairs(len(lines))
+    i, j = pair_indices(len(lines))
     determinant = lines[i, 0] * lines[j, 1] - lines[i, 1] * lines[j, 0]
     crossing = np.abs(determinant) > 1e-12
     i, j, determinant = i[crossing], j[crossing], determinant[crossing]
@@ -500,14 +501,6 @@ def _vertices(lines: np.ndarray, offsets: np.ndarray, A: np.ndarray, b: np.ndarr
     ])
     return points[_inside(points, A, b)]
 
-
-@lru_cache(maxsize=256)
-def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """np.triu_indices(n, 1), read-only, once per n: it builds an n x n mask at every call, which
-    was a third of `_vertices` in a controller step."""
-    i, j = np.triu_indices(n, 1)
-    i.flags.writeable = j.flags.writeable = False
-    return i, j
 
 
 def _inside(points: np.ndarray, A: np.ndarray, b: np.ndarray) -> np.ndarray:

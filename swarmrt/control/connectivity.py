@@ -6,7 +6,7 @@ Notation follows METHOD.md: edge weight a_ij = exp((R^2 - d_ij^2)^2 / sigma) - 1
 
 from __future__ import annotations
 
-from functools import cache
+from functools import cache, lru_cache
 from typing import Literal
 
 import numpy as np
@@ -59,6 +59,15 @@ def edge_weights(distances: np.ndarray, R: float) -> np.ndarray:
     if weights.ndim == 2 and weights.shape[0] == weights.shape[1]:
         np.fill_diagonal(weights, 0.0)
     return weights
+
+
+@lru_cache(maxsize=256)
+def pair_indices(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """np.triu_indices(n, 1) (the pairs i < j in pdist's order), read-only, once per n: it builds
+    an n x n mask at every call, which was a third of the CBF's `_vertices` in a controller step."""
+    i, j = np.triu_indices(n, 1)
+    i.flags.writeable = j.flags.writeable = False
+    return i, j
 
 
 def laplacian(weights: np.ndarray) -> np.ndarray:
@@ -159,6 +168,34 @@ def fiedler_value(weights: np.ndarray) -> float:
         return 0.0
     if n > 3 and n >= SPARSE_EIGEN_MIN_N:
         return fiedler(weights)[0]
+    values, _ = _dense_eigenpairs(L, 1, 1, vectors=False)
+    return max(float(values[0]), 0.0)
+
+
+def pair_lambda2(pair_distances: np.ndarray, R: float) -> float:
+    """lambda2 of the swarm whose pair distances (pdist's order, finite, >= 0) are given:
+    `fiedler_value(squareform(edge_weights(pair_distances, R)))` bit for bit.
+
+    The swarm metric calls it every step; at ten robots the checks and copies of that chain cost
+    more than the eigensolve, so the same operations run here without them.
+    """
+    pair_distances = np.asarray(pair_distances, dtype=float)
+    n = int(round((1 + np.sqrt(1 + 8 * len(pair_distances))) / 2))
+    if n == 1:
+        return 0.0
+    if n > 3 and n >= SPARSE_EIGEN_MIN_N:
+        return fiedler_value(squareform(edge_weights(pair_distances, R)))
+    _check_radius(R)
+    pairs = np.zeros(len(pair_distances))
+    linked = pair_distances <= R
+    pairs[linked] = np.expm1((R * R - pair_distances[linked] ** 2) ** 2 / _sigma(R))
+    i, j = pair_indices(n)
+    weights = np.zeros((n, n))
+    weights[i, j] = pairs
+    weights[j, i] = pairs
+    L = -weights
+    # laplacian() subtracts the zero diagonal from the row sums: the same floats.
+    L.flat[::n + 1] = weights.sum(axis=1)
     values, _ = _dense_eigenpairs(L, 1, 1, vectors=False)
     return max(float(values[0]), 0.0)
 
