@@ -82,7 +82,12 @@ def test_init_refuses_to_overwrite_a_key_directory_without_force(keys, capsys):
     assert main(["keys", "init", str(keys.root), "--robots", "1", "--force"]) == 0
     after = files(keys)
     assert "robot1/agent.key" not in after and after["robot0/agent.key"] != before["robot0/agent.key"]
-    assert "robot0/" in capsys.readouterr().out  # the manifest: which files go where
+    manifest = capsys.readouterr().out  # which files go where, and the command each runs
+    assert "robot0/" in manifest
+    mocap = keys.root / "mocap"
+    assert "swarmrt mocap --config MOCAP.toml --hub tls/" in manifest
+    assert (f" --auth {mocap}/auth.txt --tls-ca {mocap}/ca.crt --tls-cert {mocap}/client.crt --tls-key {mocap}/client.key"
+            in manifest.partition("swarmrt mocap")[2].splitlines()[0])
 
 
 def test_rotate_renews_only_the_named_roles(keys, capsys):

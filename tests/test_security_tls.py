@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -13,9 +14,11 @@ from live_harness import packet, running_hub, wait_for
 
 from swarmrt.drivers.live import cli as live_cli
 from swarmrt.drivers.live import wire
+from swarmrt.drivers.live.mocap_process import MocapProcess
 from swarmrt.drivers.live.security import check_endpoints, hub_security
 from swarmrt.drivers.live.session import Keys, Tls, free_loopback_port, zenoh_config
 from swarmrt.keys import lab, pki
+from swarmrt.mocap.config import validate_mocap
 
 KEYS = Keys("tls")
 ROBOTS = 2
@@ -126,6 +129,49 @@ def test_a_client_refuses_a_hub_whose_certificate_names_another_host(keys, tmp_p
         assert session_or_none(endpoint, login(keys, "robot1"), client_tls(keys.role("robot1"))) is None
 
 
+class SteadyCapture:
+    """A capture client that sees rigid body K00 at (0.4, 0.2), facing +x, every 50 ms."""
+
+    def __init__(self, config, observe, on_error) -> None:
+        self._observe, self._closed = observe, threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._closed.wait(0.05):
+            self._observe("K00", (0.4, 0.2, 0.0), time.time())
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def counters(self) -> dict[str, int]:
+        return {}
+
+    def close(self) -> None:
+        self._closed.set()
+        self._thread.join(2)
+
+
+def test_motion_capture_on_another_machine_reaches_a_mutual_tls_hub_with_its_own_login(keys):
+    mocap_keys = keys.role("mocap")
+    config = validate_mocap({"source": {"kind": "pose_stream", "listen": f"127.0.0.1:{free_loopback_port()}"}, "bodies": {"K00": 0}}, "test")
+    with tls_hub(keys, mutual=True) as (endpoint, hub), \
+            zenoh.open(zenoh_config("client", connect=[endpoint], credentials=login(keys, "observer"),
+                                    tls=client_tls(keys.role("observer")))) as observer:
+        poses: list[object] = []
+        observer.declare_subscriber(KEYS.of("pose", 0), lambda sample: poses.append(wire.decode_pose_update(sample.payload.to_bytes())))
+        process = MocapProcess(config, endpoint, KEYS, login(keys, "mocap"), events_to=None, capture=SteadyCapture,
+                               tls=client_tls(mocap_keys))
+        stop = threading.Event()
+        thread = threading.Thread(target=process.run, args=(stop,))
+        thread.start()
+        try:
+            assert wait_for(lambda: poses, timeout=20)
+        finally:
+            stop.set()
+            thread.join(15)
+    assert poses[0][:3] == pytest.approx((0.4, 0.2, 0.0))
+
+
 @pytest.mark.parametrize("endpoint", ["tcp/192.0.2.10:7447", "tcp/0.0.0.0:7447", "udp/192.0.2.10:7447", "tcp/hub.example:7447"])
 def test_a_secure_hub_refuses_a_plain_endpoint_off_loopback_before_binding_anything(keys, endpoint, monkeypatch, capsys):
     def no_bind(*args, **kwargs):
@@ -156,6 +202,9 @@ def test_loopback_stays_plain_and_tls_options_must_match_the_endpoints(keys):
         (["robot", "--id", "0", "gossip", "--tls-ca", "CA"], "are for a tls/ hub"),
         (["world", "--hub", "tls/127.0.0.1:7447", "--tls-ca", "CA", "--tls-cert", "CERT"], "needs its private key"),
         (["hub", "--tls-ca", "CA"], "needs --secure"),
+        (["mocap", "--config", "mocap.toml", "--hub", "tls/127.0.0.1:7447"], "give --tls-ca"),
+        (["mocap", "--config", "mocap.toml", "--tls-ca", "CA"], "are for a tls/ hub"),
+        (["router", "--listen", "tcp/127.0.0.1:7448", "--connect", "tls/127.0.0.1:7447"], "a secure hub does not peer with it"),
     ],
 )
 def test_tls_options_that_would_be_missing_or_ignored_are_errors(keys, argv, message, monkeypatch, capsys):

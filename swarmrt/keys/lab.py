@@ -201,11 +201,10 @@ def manifest(lab: LabDir, hub_host: str = "HUB") -> str:
         "The lab PC that runs the robot processes (the bridges) and the other roles: copy the role's directory, then",
     ]
     for role in robots[:1] + services:
-        if role in ("observer", "mocap"):
-            who = "the launcher's and viewers'" if role == "observer" else "the motion-capture process's"
-            lines.append(f"  {role}/: {who} login: {client_flags(role)}")
+        if role == "observer":
+            lines.append(f"  {role}/: the launcher's and viewers' login: {client_flags(role)}")
             continue
-        command = role
+        command = "mocap --config MOCAP.toml" if role == "mocap" else role
         if role.startswith("robot"):
             command = f"robot --id {role[5:]} SCRIPT --body khepera:KHEPERA:4950 --body-key {root / role}/agent.key"
         lines.append(f"  {role}/: swarmrt {command} {client_flags(role)}")

@@ -186,6 +186,10 @@ def cmd_router(args: argparse.Namespace) -> int:
     """Route between this machine's robots and the hub's router until SIGINT / SIGTERM."""
     from swarmrt.drivers.live.session import open_router
 
+    for endpoint in args.listen + args.connect:
+        if endpoint.startswith("tls/"):
+            raise ConfigError(f"{endpoint}: a router mesh is plain TCP without a login, so a secure hub does not peer with "
+                              "it; connect each process on this machine to the secure hub itself (docs/security.md)")
     stop = stop_on_signals()
     with open_router(args.listen, args.connect):
         print(f"swarmrt router: listening on {', '.join(args.listen)}, peered with {', '.join(args.connect)}", flush=True)
@@ -224,10 +228,11 @@ def cmd_mocap(args: argparse.Namespace) -> int:
     from swarmrt.drivers.live.session import Keys
     from swarmrt.mocap.config import load_mocap_config
 
+    tls = _client_tls(args)
     die_with_launcher()
     stop = stop_on_signals()
     config = load_mocap_config(args.config)
-    MocapProcess(config, args.hub, Keys(args.swarm), _credentials(args.auth)).run(stop)
+    MocapProcess(config, args.hub, Keys(args.swarm), _credentials(args.auth), tls=tls).run(stop)
     return 0
 
 
@@ -388,6 +393,7 @@ def add_commands(commands: argparse._SubParsersAction) -> None:
     mocap.add_argument("--hub", default=DEFAULT_ENDPOINT, help=f"the hub's endpoint (default {DEFAULT_ENDPOINT})")
     mocap.add_argument("--swarm", default=DEFAULT_SWARM, help="swarm name, the key prefix swarmrt/<swarm>/")
     mocap.add_argument("--auth", type=Path, help="file with one `user:password` line, for a hub with --secure")
+    _tls_options(mocap, "motion capture's client (for a hub with --mtls)")
     mocap.set_defaults(handler=cmd_mocap)
 
     fake = commands.add_parser("fake-khepera", help="Khepera IV emulators speaking the on-robot agent's protocol on 127.0.0.1")

@@ -27,7 +27,7 @@ import zenoh
 
 from swarmrt.drivers.live import wire
 from swarmrt.drivers.live.robot_process import REPORT_PERIOD
-from swarmrt.drivers.live.session import Keys, open_client
+from swarmrt.drivers.live.session import Keys, Tls, open_client
 from swarmrt.mocap.capture import Capture, Observe, make_capture
 from swarmrt.mocap.config import MocapConfig
 from swarmrt.mocap.tracker import Change, Tracker
@@ -48,6 +48,7 @@ class MocapProcess:
         credentials: tuple[str, str] | None = None,
         events_to: Any = sys.stderr,
         capture: CaptureFactory = make_capture,
+        tls: Tls | None = None,
     ) -> None:
         self.config = config
         self.keys = keys
@@ -55,6 +56,7 @@ class MocapProcess:
         self.counters: Counter[str] = Counter(stream_stops=0, capture_errors=0)
         self.events: list[str] = []
         self._hub, self._credentials, self._events_to, self._make_capture = hub, credentials, events_to, capture
+        self._tls = tls  # the lab CA (and this client's certificate) for a tls/ hub
         self._lock = threading.Lock()  # the capture's threads observe, this loop expires
         self._poses: dict[int, zenoh.Publisher] = {}
         self._last_observation: float | None = None  # no stream to stop before its first frame
@@ -63,7 +65,7 @@ class MocapProcess:
 
     def run(self, stop: threading.Event) -> dict[str, Any]:
         """Publish poses until `stop` is set; returns the final status."""
-        with open_client(self._hub, self._credentials, stop=stop) as session:
+        with open_client(self._hub, self._credentials, self._tls, stop=stop) as session:
             self._poses = {robot: session.declare_publisher(self.keys.of("pose", robot)) for robot in self.config.bodies.values()}
             log = session.declare_publisher(self.keys.of("log", MOCAP))
             token = session.liveliness().declare_token(self.keys.of("alive", MOCAP))

@@ -197,7 +197,8 @@ def open_router(listen: list[str], connect: list[str]) -> zenoh.Session:
     """A plain Zenoh router (no hub logic) listening on `listen` and peering with the routers at `connect`.
 
     On a lab machine, its robots connect to this router, which carries their traffic to
-    and from the hub's router over one link (a router mesh; hub/README.md).
+    and from the hub's router over one link (a router mesh; docs/hub.md). Its links are plain
+    TCP without a login, so it is for a lab network the lab trusts, not for a hub with --secure.
     """
     return zenoh.open(zenoh_config("router", listen=listen, connect=connect))
 
