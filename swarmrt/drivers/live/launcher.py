@@ -38,7 +38,7 @@ import uuid
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence, TextIO
+from typing import Any, Mapping, Sequence, TextIO
 
 import tomli_w
 import zenoh
@@ -68,12 +68,18 @@ GRACE = 3.0
 START_MARGIN = 0.5
 STATUS_PERIOD = 0.5
 STATUS_FILE_PERIOD = 5.0  # s between two status lines into a file or pipe when nothing changed
-# Hub counters the launcher logs as packet rates (per second) into the recording.
+# Hub counters the launcher logs as packet rates (per second) into the recording. Dropped are
+# the deliveries the radio lost, as in the lockstep: a pair out of range was never a delivery.
 _PACKET_RATES = {
     "packets/delivered_per_s": ("delivered",),
-    "packets/dropped_per_s": ("dropped_loss", "dropped_range"),
+    "packets/dropped_per_s": ("dropped_loss",),
     "packets/rejected_per_s": ("malformed", "oversized", "spoofed", "unknown_robot"),
 }
+
+
+def packet_rates(counter_rates: Mapping[str, float]) -> dict[str, float]:
+    """The swarm's packet-rate metrics from the hub's counters' rates (per second)."""
+    return {path: sum(counter_rates.get(name, 0.0) for name in names) for path, names in _PACKET_RATES.items()}
 
 
 # Processes on the bus that are not robots.
@@ -437,7 +443,7 @@ class Launch:
             self._report_body_faults()
             rates, stamp = self._observed.rates, self._observed.counters_stamp
             if self._rerun is not None and rates and stamp > logged_stamp:
-                self._rerun.metrics(stamp, None, {path: sum(rates[name] for name in names) for path, names in _PACKET_RATES.items()})
+                self._rerun.metrics(stamp, None, packet_rates(rates))
                 logged_stamp = stamp
             rate = rates.get("delivered", 0.0)
             with self._observed.lock:
