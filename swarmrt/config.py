@@ -10,7 +10,7 @@ from __future__ import annotations
 import re
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
@@ -137,22 +137,23 @@ class _WorldSection(_Section):
 class KinematicWorldConfig(_WorldSection):
     """Ideal points with a heading (`swarmrt.worlds.kinematic`)."""
 
-    kind: Literal["kinematic"] = Field("kinematic", description='the body model: "kinematic" or "pymunk"')
+    kind: Literal["kinematic"] = Field("kinematic", description="the body model; each kind has its own section of keys")
 
 
 class PymunkWorldConfig(_WorldSection):
     """Rigid Khepera IV bodies in pymunk (`swarmrt.worlds.pymunk_world`)."""
 
-    kind: Literal["pymunk"] = Field(description='the body model: "kinematic" or "pymunk"')
+    kind: Literal["pymunk"] = Field(description="the body model; each kind has its own section of keys")
     obstacles: list[Rectangle | Circle] = Field([], description='static obstacles: {type = "rect", x, y, width, height, angle} or {type = "circle", x, y, radius}')
     physics_hz: float = Field(100.0, gt=0, description="fixed physics step rate (Hz)")
 
 
 # One section per world kind, told apart by `kind`: an option of one kind given to another is
-# an error, not silently ignored. A new world kind adds its section here and its class to
-# `swarmrt.worlds.WORLD_KINDS`.
-WorldConfig = Annotated[KinematicWorldConfig | PymunkWorldConfig, Field(discriminator="kind")]
+# an error, not silently ignored. A new world kind adds its section to this dict (the `world`
+# union, the robots file's simulated bodies and the error messages all read it) and its class
+# to `swarmrt.worlds.WORLD_KINDS` (tests/test_bodies.py checks the two name the same kinds).
 WORLD_SECTIONS: dict[str, type[_WorldSection]] = {"kinematic": KinematicWorldConfig, "pymunk": PymunkWorldConfig}
+WorldConfig = Annotated[Union[tuple(WORLD_SECTIONS.values())], Field(discriminator="kind")]  # noqa: UP007
 
 
 class ControlConfig(_Section):

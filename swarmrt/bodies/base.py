@@ -4,6 +4,7 @@ A body is one robot's actuators and sensors as its robot process sees them. The
 robot process calls, in this order::
 
     body.start(timeout)      # connect; return once the body reports, or raise BodyError
+    body.set_pose(pose)      # every control step: (x, y, theta) where motion capture sees it, or None
     body.command(command)    # every control step: the script's latest command
     body.sensors()           # every control step: the latest readings (a plain dict)
     body.counters()          # link quality and faults, summed into the robot's report
@@ -32,6 +33,8 @@ class BodyError(Exception):
 class Body(Protocol):
     def start(self, timeout: float) -> None: ...
 
+    def set_pose(self, pose: tuple[float, float, float] | None) -> None: ...
+
     def command(self, command: Command) -> None: ...
 
     def sensors(self) -> Sensors: ...
@@ -54,9 +57,11 @@ class BodySpec:
         return f"{self.kind}:{self.address}" if self.address else self.kind
 
 
-# kind -> "module:factory". A factory is called as factory(robot_id, address, options) and
-# returns a Body; options are the kind's own settings (e.g. a key file). "world" is not here:
-# that body is simulated in the world process and reached through the hub by the live driver.
+# kind -> "module:factory". `swarmrt robot` calls factory(robot_id, address, key_file=, drive=,
+# hold=) and gets a Body, not started: key_file is --body-key (None when not given), drive the
+# run's `swarmrt.bodies.diffdrive.DiffDrive`, hold how long (s) a command stands without a newer
+# one. A factory raises BodyError for what it cannot use. "world" is not here: that body is
+# simulated in the world process and reached through the hub by the live driver.
 BODY_KINDS: dict[str, str] = {
     "khepera": "swarmrt.bodies.khepera_bridge:KheperaBridge",
 }

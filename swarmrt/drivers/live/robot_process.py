@@ -12,8 +12,7 @@ The body (`swarmrt.bodies.Body`) is either simulated in the world process
 to this process, such as the bridge to a real Khepera IV; a local body's readings
 are published on `sense/<id>` and its commands on `cmd/<id>`, as the world does
 for a simulated one, so the hub and the viewers cannot tell them apart. A local
-body that takes a pose (`set_pose`, as the Khepera bridge) is given, before each
-step, its pose from `pose/<id>` (motion capture) while the robot is tracked, and
+body (as the Khepera bridge) is given, before each step (`Body.set_pose`), its pose from `pose/<id>` (motion capture) while the robot is tracked, and
 None while its pose is withdrawn or older than `POSE_MAX_AGE` (the motion-capture
 process died without withdrawing it). The body
 is told to stop however the process ends (the end of the run, a signal, an
@@ -72,6 +71,9 @@ class WorldLink:
 
     def start(self, timeout: float) -> None:
         """Nothing to wait for: the world publishes readings from before the start on."""
+
+    def set_pose(self, pose: tuple[float, float, float] | None) -> None:
+        """Nothing: the world process is where its bodies' poses come from."""
 
     def command(self, command: Command) -> None:
         self._cmd.put(wire.encode_command(command))
@@ -202,12 +204,9 @@ class RobotProcess:
         self._pose = None if pose is None else (pose[:3], time.monotonic())
 
     def _give_pose(self) -> None:
-        """Tell a local body that takes a pose where motion capture sees it now (None: not tracked)."""
-        set_pose = getattr(self.body, "set_pose", None)
-        if set_pose is None:
-            return
+        """Tell the local body where motion capture sees it now (None: not tracked, or no fresh pose)."""
         tracked = self._pose
-        set_pose(tracked[0] if tracked is not None and time.monotonic() - tracked[1] <= POSE_MAX_AGE else None)
+        self.body.set_pose(tracked[0] if tracked is not None and time.monotonic() - tracked[1] <= POSE_MAX_AGE else None)
 
     def status(self) -> dict[str, Any]:
         """This robot's counters and runtime stats (what the launcher sums into the summary), and who it is (process, Zenoh session)."""
