@@ -164,7 +164,7 @@ class MetricsConfig(_Section):
     """Ground truth the experimenter measures; never read from the script's own `[params]`."""
 
     lambda2_range: float | None = Field(
-        None, gt=0, description="R of the METHOD.md edge weights of the true lambda2 and of the drawn links (m); default link.range")
+        None, gt=0, description="R of the docs/method.md edge weights of the true lambda2 and of the drawn links (m); default link.range")
     sensing_radius: float | None = Field(
         None, gt=0, description="records covered_area (union of the robots' sensing disks inside world.arena) and draws the disks (m); default off")
     epsilon: float | None = Field(
@@ -203,7 +203,7 @@ class Config(_Section):
 
     @property
     def connection_range(self) -> float:
-        """R of the METHOD.md edge weights (true lambda2, drawn links): `metrics.lambda2_range`, default the radio range."""
+        """R of the docs/method.md edge weights (true lambda2, drawn links): `metrics.lambda2_range`, default the radio range."""
         return self.metrics.lambda2_range or self.link.range
 
 

@@ -13,7 +13,7 @@ _CDIST_MAX_N = 50  # see SwarmMetrics._gaps
 
 
 class SwarmMetrics:
-    """What is recorded every step (call once per control step, in order): true lambda2 (METHOD.md
+    """What is recorded every step (call once per control step, in order): true lambda2 (docs/method.md
     weights at `config.connection_range`), the minimum pairwise distance, `mean_speed` (m/s, the
     robots' mean displacement since the previous step times the rate: what a controller lets the
     swarm actually do); with `metrics.sensing_radius` and an arena (`world.arena`), also

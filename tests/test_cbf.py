@@ -54,7 +54,7 @@ def least_violation(G, h, connectivity_rows=1):
 
 @pytest.mark.parametrize("fallback", ["stop", "relax"])
 def test_solutions_are_feasible_optimal_and_infeasibility_is_real(fallback):
-    """METHOD.md's rows as they are (alpha = identity)."""
+    """docs/method.md's rows as they are (alpha = identity)."""
     rng = np.random.default_rng(0)
     qp = ConnectivityQP(5, gamma=GAMMA, d_min=D_MIN, u_max=U_MAX, fallback=fallback, alpha="identity")
     regimes = []
@@ -93,7 +93,7 @@ def test_solutions_are_feasible_optimal_and_infeasibility_is_real(fallback):
 
 
 def test_saturated_alpha_changes_only_the_rows_no_command_could_meet():
-    """Where METHOD.md's QP is feasible the saturated one gives the same command bit for bit; where
+    """Where docs/method.md's QP is feasible the saturated one gives the same command bit for bit; where
     the speed limit or the collision rows made it infeasible, the capped row is feasible and gives
     the relaxed command."""
     rng = np.random.default_rng(3)
@@ -203,7 +203,7 @@ def test_speed_polygon_is_inscribed():
 
 
 def test_below_epsilon_out_of_reach_the_robot_climbs_lambda2_at_full_speed():
-    """h < 0 and METHOD.md's row out of reach: relaxed (alpha identity) or capped (saturated), the
+    """h < 0 and docs/method.md's row out of reach: relaxed (alpha identity) or capped (saturated), the
     command increases lambda2 as fast as the speed polygon allows."""
     gradient = np.array([0.01, 0.0])
     problem = (np.array([-0.1, 0.05]), 0.0, 0.5, gradient, np.zeros((0, 2)))
@@ -252,8 +252,8 @@ def test_a_neighbour_in_the_way_caps_the_climb_at_what_the_collision_rows_allow(
 def test_a_collision_margin_holds_neighbours_apart_without_pushing_them_back():
     """With margin 0.02 m the barrier is that of d_min + margin: a neighbour 0.26 m ahead may not be
     approached, but the robot is not pushed back either (u = 0 is allowed), so below epsilon a robot
-    pressed against it is asked not to climb rather than to back off; inside d_min the row is METHOD.md's.
-    Every row is at least as strict as METHOD.md's wherever d >= d_min."""
+    pressed against it is asked not to climb rather than to back off; inside d_min the row is docs/method.md's.
+    Every row is at least as strict as docs/method.md's wherever d >= d_min."""
     args = (np.array([0.1, 0.0]), 0.25, 0.3, np.array([0.05, 0.0]))
     held = ConnectivityQP(4, margin=0.02).solve(*args, np.array([[-0.26, 0.0]]), share=1.0)
     assert held.regime == Regime.EXACT and held.collision_limited
@@ -291,7 +291,7 @@ def test_the_band_pushes_back_as_far_as_the_connectivity_row_can_spare():
 
 def test_a_held_neighbour_counts_closer_but_never_forces_a_push_out():
     """A neighbour heard `advance` (m at u_max) ago is taken that much closer: its row is at least as
-    strict as without the advance (hence as METHOD.md's wherever d >= d_min), and never demands a
+    strict as without the advance (hence as docs/method.md's wherever d >= d_min), and never demands a
     push-out that its measured distance does not; no advance changes nothing, bit for bit."""
     for margin in (0.0, 0.06):
         qp = ConnectivityQP(4, margin=margin)

@@ -10,7 +10,7 @@ from swarmrt.control.connectivity import algebraic_connectivity
 from swarmrt.control.coverage import arena_polygon, covered_area, lloyd_velocity, voronoi_cell
 from swarmrt.experiments.max_coverage import _area_and_gradient, max_coverage
 
-# The coverage experiment (METHOD.md).
+# The coverage experiment (docs/method.md).
 SIDE, RADIUS, R, EPSILON = 2.3, 0.75, 1.0, 0.3
 ARENA = arena_polygon(SIDE, SIDE)
 DISK = np.pi * RADIUS**2

@@ -1,4 +1,4 @@
-"""Single-integrator velocities to differential-drive wheel speeds (METHOD.md, "Differential drive").
+"""Single-integrator velocities to differential-drive wheel speeds (docs/method.md, "Differential drive").
 
 Input-output feedback linearization: the point at distance l ahead of the wheel
 axle moves with the commanded velocity u exactly (before limits), because

@@ -1,4 +1,4 @@
-"""The decentralized connectivity / collision CBF quadratic program of METHOD.md, solved with OSQP.
+"""The decentralized connectivity / collision CBF quadratic program of docs/method.md, solved with OSQP.
 
 Each robot owns one `ConnectivityQP`, set up once and re-solved every control step with the new
 data and OSQP's warm start. Variables: the robot's velocity u (2,). Rows of the constraint matrix:
@@ -13,15 +13,15 @@ data and OSQP's warm start. Variables: the robot's velocity u (2,). Rows of the 
 Each connectivity and collision row is scaled to unit length before it reaches OSQP, so every
 bound and every violation is a distance in velocity space (m/s).
 
-Below epsilon (h = lambda2 - epsilon < 0) the METHOD.md row asks lambda2 to rise at the rate -h,
+Below epsilon (h = lambda2 - epsilon < 0) the docs/method.md row asks lambda2 to rise at the rate -h,
 the class-K function alpha(h) = h, whatever the robot can do. With `alpha="saturated"` (default)
 a robot is asked at most what it can deliver: its connectivity bound is capped at the speed
 polygon's reach along the row, max over u in the polygon of grad . u / |grad|, i.e.
 alpha_i(h) = max(h, -|grad_i| reach_i / share), reach_i that speed for robot i's own gradient. An
-extended class-K function saturated at the robot's own limit: where the METHOD.md row was
+extended class-K function saturated at the robot's own limit: where the docs/method.md row was
 feasible for the speed polygon it is unchanged (a bound is capped only where it exceeded what
 any command could give), and below epsilon lambda2 still rises as fast as the limits allow.
-`alpha="identity"` is the METHOD.md row everywhere.
+`alpha="identity"` is the docs/method.md row everywhere.
 
 The QP always answers with the least-violating command, in this order of priority (`Regime`):
 
@@ -43,7 +43,7 @@ The QP always answers with the least-violating command, in this order of priorit
                violation, then the distance to u_des. The robot moves out of the squeeze as well
                as its speed allows. Zero velocity is a candidate, so the worst collision violation
                is never worse than stopping's; stopping would hold it while the neighbours come.
-    STOPPED    no answer: the data are not finite; zero velocity, as METHOD.md asks ("the robot
+    STOPPED    no answer: the data are not finite; zero velocity, as docs/method.md asks ("the robot
                must not move blindly").
 
 Below all of these ranks the collision margin's push-back (`_collision_bounds`): in every regime but
@@ -137,11 +137,11 @@ class ConnectivityQP:
     fallback: "relax" (the least-violating command, module docstring) or "stop" (the paper:
         an infeasible QP commands zero).
     alpha: "saturated" (a connectivity bound capped at what the robot can deliver, module
-        docstring) or "identity" (METHOD.md's alpha(h) = h). The paper is alpha="identity",
+        docstring) or "identity" (docs/method.md's alpha(h) = h). The paper is alpha="identity",
         fallback="stop", margin=0.
     margin: collision margin (m). The collision rows are the barrier of d_min + margin, held at
-        zero (no approach, no push-out) between d_min and d_min + margin, METHOD.md's row inside
-        d_min: every row is at least as strict as METHOD.md's wherever d >= d_min. A robot held by
+        zero (no approach, no push-out) between d_min and d_min + margin, docs/method.md's row inside
+        d_min: every row is at least as strict as docs/method.md's wherever d >= d_min. A robot held by
         its neighbours then sits in the band, where measurement errors (range noise, stale
         positions, tracking) no longer make its rows demand a push-out against the connectivity row.
         Inside the band a softer row pushes it back out (the barrier of d_min + margin continued,
@@ -336,7 +336,7 @@ class ConnectivityQP:
         """The collision rows' bounds, 2 (x_i - x_j) . u >= bound, for measured squared distances d^2, and the
         band's push-back (m/s along the unit row, -inf where none).
 
-        Hard rows: -gamma (d^2 - d_min^2) / 2 (METHOD.md), or with a margin the barrier of
+        Hard rows: -gamma (d^2 - d_min^2) / 2 (docs/method.md), or with a margin the barrier of
         d_min + margin, held at 0 (no approach, no push-out) between d_min and d_min + margin.
         A neighbour whose position is `advance` old (m at u_max) is taken that much closer along
         the same line, which makes its row stricter, but never a push-out its measured

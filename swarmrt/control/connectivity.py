@@ -1,6 +1,6 @@
 """Algebraic connectivity of a distance-weighted swarm graph, its gradient, and the delay heuristic.
 
-Notation follows METHOD.md: edge weight a_ij = exp((R^2 - d_ij^2)^2 / sigma) - 1 for d_ij <= R
+Notation follows docs/method.md: edge weight a_ij = exp((R^2 - d_ij^2)^2 / sigma) - 1 for d_ij <= R
 (0 beyond), sigma = R^4 / ln 2, Laplacian L = D - A, lambda2 / v2 its Fiedler value / vector.
 """
 
@@ -204,7 +204,7 @@ def eigen_cluster(weights: np.ndarray, gap: float, max_count: int = 3) -> tuple[
     """lambda2 and every next eigenvalue within `gap` of it (at most `max_count`), with unit eigenvectors.
 
     Returns values (m,) ascending and vectors (N, m), oriented as in `fiedler`. When lambda3 comes
-    close to lambda2 the Fiedler vector alone mispredicts how lambda2 moves (METHOD.md's weak
+    close to lambda2 the Fiedler vector alone mispredicts how lambda2 moves (docs/method.md's weak
     spot); constraining the whole cluster keeps the CBF honest. Dense solver: meant for the
     swarm sizes a robot's shared view holds.
     """

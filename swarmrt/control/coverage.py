@@ -1,4 +1,4 @@
-"""Voronoi coverage (Lloyd's algorithm) and the covered-area metric (METHOD.md, "Coverage").
+"""Voronoi coverage (Lloyd's algorithm) and the covered-area metric (docs/method.md, "Coverage").
 
 Each robot's cell is the set of arena points within its sensing disk that are closer to it than
 to any robot it knows of; it moves toward the cell's centroid. The swarm's covered area is the

@@ -1,4 +1,4 @@
-"""Connectivity maintenance with control barrier functions and the delay heuristic (METHOD.md).
+"""Connectivity maintenance with control barrier functions and the delay heuristic (docs/method.md).
 
 Every step each robot:
 1. measures its neighbors by range and bearing and shares that row through
@@ -35,7 +35,7 @@ speed polygon can give along the gradient), or at the rate epsilon - lambda2 wha
 still counts if heard that recently (measure_neighbors); 0 uses only this step's packets.
 collision_margin [0.05] (m): the collision rows hold neighbours d_min + margin apart; inside that band
 they push back only as far as lambda2 can spare it (never against the connectivity row), and push
-out hard only from inside d_min (swarmrt.control.cbf); 0 is METHOD.md's row. The default is the
+out hard only from inside d_min (swarmrt.control.cbf); 0 is docs/method.md's row. The default is the
 differential drive's projection distance l: the QP steers the point l ahead of the axle while the
 distances are the bodies' centres, and a robot that turns swings its centre around that point
 (docs/connectivity.md, "A margin of the projection distance"). Add about 2 sigma of range noise.

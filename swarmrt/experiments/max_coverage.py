@@ -1,6 +1,6 @@
 """The largest area N robots can cover while the swarm stays connected (lambda2 >= epsilon).
 
-The coverage experiment (METHOD.md) reports covered area against this maximum. It is a
+The coverage experiment (docs/method.md) reports covered area against this maximum. It is a
 constrained optimization over the robots' positions:
 
     maximize covered_area(x)  subject to  lambda2(x) >= epsilon,  x inside the arena,

@@ -7,7 +7,7 @@ Entity paths (what `RerunSink` logs, and what the views below show):
 | `world/arena`, `world/obstacles` | static walls and obstacles |
 | `world/robots` | one point per robot (body radius, id label); `world/robots/heading` its heading |
 | `world/trails` | each robot's last few seconds of positions |
-| `world/links` | communication edges delivered this step, coloured by METHOD.md edge weight |
+| `world/links` | communication edges delivered this step, coloured by docs/method.md edge weight |
 | `world/commands` | commanded world-frame velocity (arrow = 1 s of travel) |
 | `world/sensing` | each robot's sensing disk (`metrics.sensing_radius`) |
 | `metrics/<name>` | swarm metrics: `lambda2`, `epsilon`, `min_distance`, `packets/delivered_per_s`, ... |

@@ -53,7 +53,7 @@ def trajectories_figure(
 ) -> Figure:
     """Each robot's path (positions (T, N, 2)), its final pose, and the final communication graph.
 
-    Edges join robots within the connection range R, coloured by METHOD.md edge
+    Edges join robots within the connection range R, coloured by docs/method.md edge
     weight; sensing disks are drawn with `metrics.sensing_radius`.
     """
     if positions.ndim != 3 or positions.shape[2] != 2 or positions.shape[0] == 0:

@@ -99,11 +99,11 @@ def _client_options(parser: argparse.ArgumentParser) -> None:
 
 
 @contextmanager
-def _rerun_sink(args: argparse.Namespace, config: Config, *, world: bool) -> Iterator[Sink | None]:
+def _rerun_sink(args: argparse.Namespace, config: Config) -> Iterator[Sink | None]:
     """The process's share of the run's recording (wall clock), or None without --rerun; flushed and closed on exit.
 
-    `world` also sends the scene and the blueprint (the launcher's observer does, in a launch). A SIGTERM
-    ends a process's run loop normally, so its recording is closed then too.
+    Only its own metrics: the scene, the blueprint and the ground truth are the launcher's
+    observer's. A SIGTERM ends a process's run loop normally, so its recording is closed then too.
     """
     if not args.rerun:
         yield None
@@ -112,8 +112,8 @@ def _rerun_sink(args: argparse.Namespace, config: Config, *, world: bool) -> Ite
         raise ConfigError("--rerun needs --recording-id (every process of a run logs into one recording)")
     from swarmrt.viz.rerun_sink import RerunSink, open_recording
 
-    recording = open_recording(args.recording_id, grpc_urls=args.rerun, clock="wall", send_blueprint=world)
-    sink = RerunSink(recording, config, clock="wall", scene=world)
+    recording = open_recording(args.recording_id, grpc_urls=args.rerun, clock="wall", send_blueprint=False)
+    sink = RerunSink(recording, config, clock="wall", scene=False)
     try:
         yield sink
     finally:
@@ -171,7 +171,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
         body = _local_body(args, config)
     except BodyError as error:
         raise ConfigError(str(error)) from None
-    with _rerun_sink(args, config, world=False) as sink:
+    with _rerun_sink(args, config) as sink:
         robot = RobotProcess(args.id, script, config, args.hub, Keys(args.swarm), _credentials(args.auth), sink, body, tls)
         try:
             status = robot.run(stop, _start(args))
@@ -216,7 +216,7 @@ def cmd_world(args: argparse.Namespace) -> int:
     die_with_launcher()
     stop = stop_on_signals()
     config = load_config(args.config, config_overrides(args))
-    with _rerun_sink(args, config, world=False) as sink:
+    with _rerun_sink(args, config) as sink:
         world = WorldProcess(config, args.hub, Keys(args.swarm), args.command_timeout, _credentials(args.auth), sink, _ids(args.ids), tls)
         world.run(stop, _start(args))
     return 0
