@@ -36,7 +36,7 @@ def running_hub(swarm: str, robots: int, security: dict | None = None, endpoint:
     config = HubConfig(hub=HubSection(swarm=swarm, listen=[endpoint], robots=robots, **hub_settings), link=LinkConfig(range=1.0))
     hub = Hub(config, security)
     stop, ready = threading.Event(), threading.Event()
-    thread = threading.Thread(target=hub.run, args=(stop, ready))
+    thread = threading.Thread(target=hub.run, args=(stop, ready.set))
     thread.start()
     try:
         assert ready.wait(10), "the hub did not come up"

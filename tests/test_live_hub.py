@@ -145,3 +145,43 @@ def test_an_empty_zenoh_runtime_variable_is_a_one_line_error_not_a_zenoh_panic()
     assert done.returncode == 2
     assert done.stderr.strip().splitlines()[-1].startswith("swarmrt: error: the environment variable ZENOH_RUNTIME is set but empty")
     assert "panic" not in done.stderr
+
+
+@pytest.fixture
+def port_in_use():
+    """A loopback TCP port some other program listens on (it accepts connections and never speaks Zenoh)."""
+    import socket
+
+    holder = socket.socket()
+    holder.bind(("127.0.0.1", 0))
+    holder.listen()
+    try:
+        yield holder.getsockname()[1]
+    finally:
+        holder.close()
+
+
+@pytest.mark.parametrize("endpoint", ["tcp/127.0.0.1:{port}", "tcp/127.0.0.1:notaport"])
+def test_a_hub_that_cannot_listen_says_why_in_one_line_and_exits_2(port_in_use, endpoint, capsys):
+    from swarmrt.drivers.live import cli as live_cli
+
+    endpoint = endpoint.format(port=port_in_use)
+    assert live_cli.main(["hub", "--listen", endpoint, "--duration", "5"]) == 2
+    error = capsys.readouterr().err
+    assert error.startswith(f"swarmrt: error: --listen {endpoint}: the hub cannot listen there: ")
+    assert ("Address already in use" if "notaport" not in endpoint else "invalid port") in error
+    assert "listening on" not in error and ".rs:" not in error and error.count("\n") == 1
+
+
+@pytest.mark.slow
+def test_a_launch_whose_hub_cannot_listen_ends_with_its_reason_instead_of_waiting(port_in_use):
+    launch = subprocess.Popen([sys.executable, "-m", "swarmrt.cli", "launch", "random_walk", "--robots", "2", "--duration", "2",
+                               "--listen", f"tcp/127.0.0.1:{port_in_use}"], stderr=subprocess.PIPE, text=True)
+    try:
+        _, error = launch.communicate(timeout=120)  # it waited for ever before
+    finally:
+        if launch.poll() is None:
+            launch.kill()
+            launch.wait()
+    assert launch.returncode == 2
+    assert "Address already in use" in error and "the hub could not start" in error and "Traceback" not in error

@@ -24,15 +24,15 @@ import threading
 import time
 from collections import Counter, defaultdict, deque
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from swarmrt.config import LinkConfig, config_error, read_toml
+from swarmrt.config import ConfigError, LinkConfig, config_error, read_toml
 from swarmrt.drivers.live import wire
-from swarmrt.drivers.live.session import DEFAULT_ENDPOINT, DEFAULT_SWARM, Keys, robot_id_of, zenoh_config
+from swarmrt.drivers.live.session import DEFAULT_ENDPOINT, DEFAULT_SWARM, Keys, robot_id_of, zenoh_config, zenoh_reason
 from swarmrt.link import LinkModel
 from swarmrt.seeding import generator
 
@@ -122,13 +122,19 @@ class Hub:
         self._last_seq: dict[int, int] = {}  # each robot's last packet sequence number heard
         self._sent_to: Counter[int] = Counter()  # deliveries sent to each receiver so far
 
-    def run(self, stop: threading.Event, ready: threading.Event | None = None) -> Counter[str]:
-        """Open the router, serve until `stop` is set, publish and return the final counters."""
-        with zenoh.open(self._zenoh_config) as session:
+    def run(self, stop: threading.Event, ready: Callable[[], None] | None = None) -> Counter[str]:
+        """Open the router, call `ready()` once it listens, serve until `stop` is set, publish and return
+        the final counters. An endpoint it cannot listen on (a port in use, a malformed one) is a ConfigError."""
+        try:
+            opened = zenoh.open(self._zenoh_config)
+        except zenoh.ZError as error:
+            raise ConfigError(f"--listen {', '.join(self.config.hub.listen)}: the hub cannot listen there: "
+                              f"{zenoh_reason(error)}") from None
+        with opened as session:
             tx = session.declare_subscriber(self.keys.of("tx"), self._on_sample("tx"))
             pose = session.declare_subscriber(self.keys.of("pose"), self._on_sample("pose"))
             if ready is not None:
-                ready.set()
+                ready()
             next_counters = next_links = time.monotonic()
             while not stop.is_set():
                 self._wake.clear()
@@ -273,7 +279,9 @@ def serve(config: HubConfig, security: dict[str, Any] | None = None, duration: f
         timer = threading.Timer(duration, stop.set)
         timer.daemon = True  # a hub that fails does not wait out its duration
         timer.start()
-    print(f"swarmrt hub: swarm {hub.keys.swarm!r}, listening on {', '.join(config.hub.listen)}", file=sys.stderr, flush=True)
-    counters = hub.run(stop)
+    def listening() -> None:
+        print(f"swarmrt hub: swarm {hub.keys.swarm!r}, listening on {', '.join(config.hub.listen)}", file=sys.stderr, flush=True)
+
+    counters = hub.run(stop, listening)
     print(f"swarmrt hub: {format_counters(counters)}", flush=True)
     return 0

@@ -43,7 +43,7 @@ from typing import Any, Mapping, Sequence, TextIO
 import tomli_w
 import zenoh
 
-from swarmrt.config import Config, LinkConfig
+from swarmrt.config import Config, ConfigError, LinkConfig
 from swarmrt.drivers.live import wire
 from swarmrt.drivers.live.forkserver import ForkedProcess, ForkServer
 from swarmrt.drivers.live.hub import COUNTER_NAMES
@@ -294,7 +294,9 @@ class Launch:
                 env = rerun_environment() | {LAUNCHER_PID_ENV: str(os.getpid())}
                 self._forks = ForkServer(self.script, env, preload_rerun=bool(self._recording_urls))
             self.spawn("hub")
-            with open_client(self.endpoint, self._credentials.get("observer")) as session:
+            # Waiting for the hub ends if it exits (a port in use): its error is above, the reason here.
+            with open_client(self.endpoint, self._credentials.get("observer"),
+                             check=lambda: self._check_children(starting=True)) as session:
                 self._listen(session)
                 self.observer.listen(session)
                 if self.simulated:
@@ -515,6 +517,8 @@ class Launch:
             if child.robot in self.real and starting:
                 raise LaunchError(f"robot {child.robot} ({self.real[child.robot]}) is not ready: its robot process exited "
                                   f"with status {code} (see its error above: no telemetry from the robot?)")
+            if child.role == "hub" and code == 2 and starting:  # it refused its endpoint: bad input, as its error says
+                raise ConfigError("the hub could not start (its error is above)")
             if child.role != "robot" or starting:
                 name = child.role if child.robot is None else f"robot {child.robot}"
                 raise LaunchError(f"the {name} process exited with status {code}")

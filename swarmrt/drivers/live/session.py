@@ -9,17 +9,19 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 import threading
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import zenoh
 
 from swarmrt.config import ConfigError
 from swarmrt.drivers.live import DEFAULT_ENDPOINT, DEFAULT_SWARM
 
-__all__ = ["DEFAULT_ENDPOINT", "DEFAULT_SWARM", "Keys", "Tls", "client_tls", "free_loopback_port", "open_client", "open_router", "read_credentials", "robot_id_of", "zenoh_config"]
+__all__ = ["DEFAULT_ENDPOINT", "DEFAULT_SWARM", "Keys", "Tls", "client_tls", "free_loopback_port", "open_client", "open_router", "read_credentials", "robot_id_of", "zenoh_config", "zenoh_reason"]
 
 
 @dataclass(frozen=True)
@@ -165,6 +167,11 @@ def zenoh_config(
     return config
 
 
+def zenoh_reason(error: Exception) -> str:
+    """A Zenoh error in words, without the Rust source locations it carries (" at /path/file.rs:61")."""
+    return re.sub(r" at /[^\s\]]+?\.rs:\d+\.?", "", str(error)).strip()
+
+
 class ConnectStopped(KeyboardInterrupt):
     """A process was told to stop (its `stop` event set by a signal) before its hub answered; an interrupt."""
 
@@ -174,13 +181,14 @@ _OPEN_ATTEMPT_MS = 500
 
 
 def open_client(hub: str, credentials: tuple[str, str] | None = None, tls: Tls | None = None,
-                stop: threading.Event | None = None) -> zenoh.Session:
+                stop: threading.Event | None = None, check: Callable[[], None] | None = None) -> zenoh.Session:
     """A client session to the hub at endpoint `hub` (e.g. "tcp/127.0.0.1:7447", or "tls/HOST:PORT" with `tls`).
 
     It waits for the hub as long as it takes, in attempts of _OPEN_ATTEMPT_MS: Zenoh's open
     blocks in native code, where Python runs no signal handler, so between attempts a SIGTERM
-    is handled, and once it has set `stop` the wait ends with ConnectStopped. (Opening in a
-    helper thread instead left sessions that did not reconnect after a hub restart.)
+    is handled, and once it has set `stop` the wait ends with ConnectStopped. `check`, called
+    between attempts too, ends the wait by raising (the launcher's: its hub process has died).
+    (Opening in a helper thread instead left sessions that did not reconnect after a hub restart.)
     """
     config = zenoh_config("client", connect=[hub], credentials=credentials, tls=tls,
                           extra={"connect/timeout_ms": _OPEN_ATTEMPT_MS, "connect/exit_on_failure": True})
@@ -190,6 +198,8 @@ def open_client(hub: str, credentials: tuple[str, str] | None = None, tls: Tls |
         except zenoh.ZError:
             if stop is not None and stop.is_set():
                 raise ConnectStopped(f"stopped before the hub at {hub} answered") from None
+            if check is not None:
+                check()
             # not up yet (or refused us): try again
 
 
