@@ -108,10 +108,11 @@ class Recorder:
         for sink in self.sinks:
             sink.frame(frame)
 
-    def event(self, time: float, robot: int | None, text: str) -> None:
-        """Something a person should read (a script error, a robot joining); printed once as it happens."""
+    def event(self, time: float, robot: int | None, text: str, printed: bool = False) -> None:
+        """Something a person should read (a script error, a robot joining); printed once as it happens
+        (`printed`: it was, by the process it happened in)."""
         self.events.append((time, robot, text))
-        if self._events_to is not None:
+        if self._events_to is not None and not printed:
             who = "swarm" if robot is None else f"robot {robot}"
             print(f"[t={time:.2f} s] {who}: {text}", file=self._events_to, flush=True)
         for sink in self.sinks:

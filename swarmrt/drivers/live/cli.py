@@ -174,11 +174,9 @@ def cmd_robot(args: argparse.Namespace) -> int:
     with _rerun_sink(args, config) as sink:
         robot = RobotProcess(args.id, script, config, args.hub, Keys(args.swarm), _credentials(args.auth), sink, body, tls)
         try:
-            status = robot.run(stop, _start(args))
+            robot.run(stop, _start(args))  # a script error is printed as it happens
         except BodyError as error:
             raise ConfigError(f"robot {args.id}: --body {args.body}: {error}") from None
-    if status["failure"]:
-        print(f"swarmrt robot {args.id}: script error, robot stopped:\n{status['failure']}", file=sys.stderr)
     return 0
 
 

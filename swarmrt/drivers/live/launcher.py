@@ -559,8 +559,9 @@ class Launch:
         for time_, robot, values in rows:
             self.recorder.metrics(time_, robot, values)
         for who, status in self._observed.status.items():
-            if status.get("failure"):
-                self.recorder.event(status.get("time", 0.0), robot_id_of(who), f"script error, robot stopped:\n{status['failure']}")
+            if status.get("failure"):  # its robot process printed it when it happened
+                self.recorder.event(status.get("failure_time", status.get("time", 0.0)), robot_id_of(who),
+                                    f"script error, robot stopped:\n{status['failure']}", printed=True)
 
     def summary(self) -> dict[str, Any]:
         """The keys of `swarmrt sim`'s summary, from the robots' and the hub's last reports, plus live-only counters."""

@@ -144,7 +144,7 @@ class RobotProcess:
         self._pose: tuple[tuple[float, float, float], float] | None = None  # (pose, received) from pose/<id>
         self._epoch = 0.0
         self._body_fault: str | None = None  # the body's fault at the last step
-        self._failure_logged = False
+        self._failure_time: float | None = None  # the run time of the step the script failed in
         self._session_id = ""
 
     def run(self, stop: threading.Event, start: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -212,6 +212,7 @@ class RobotProcess:
         """This robot's counters and runtime stats (what the launcher sums into the summary), and who it is (process, Zenoh session)."""
         body = self.body.counters() if self.body is not None else {}
         return {**self.counters, **body, **self.runtime.stats, "time": self.runtime.time, "failure": self.runtime.failure,
+                "failure_time": self._failure_time,
                 "body_fault": self._body_fault, "pid": str(os.getpid()), "session": self._session_id}
 
     def _tick(self, start: dict[str, Any], stop: threading.Event, tx: zenoh.Publisher, log: zenoh.Publisher,
@@ -277,10 +278,15 @@ class RobotProcess:
             self.sink.event(self._epoch + now, self.id, text)
 
     def _log_failure(self) -> None:
-        """Tell the sink, once, that the script failed (in a step or in its destroy hook)."""
-        if self.sink is not None and self.runtime.failure is not None and not self._failure_logged:
-            self._failure_logged = True
-            self.sink.event(self._epoch + self.runtime.time, self.id, f"script error, robot stopped:\n{self.runtime.failure}")
+        """Say once, as it happens, that the script failed (in a step or in its destroy hook): on stderr and
+        to the sink; its time goes into the status (`failure_time`), for the launcher's record."""
+        if self.runtime.failure is None or self._failure_time is not None:
+            return
+        self._failure_time = self.runtime.time
+        text = f"script error, robot stopped:\n{self.runtime.failure}"
+        print(f"swarmrt robot {self.id}: [t={self._failure_time:.2f} s] {text}", file=sys.stderr, flush=True)
+        if self.sink is not None:
+            self.sink.event(self._epoch + self._failure_time, self.id, text)
 
     def _inbox(self, now: float) -> list[Delivery]:
         """Deliveries received since the last step, except those of packets sent at `now` or later.
