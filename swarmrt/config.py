@@ -19,8 +19,14 @@ class ConfigError(Exception):
     """A configuration problem, already phrased for the user."""
 
 
+# What every config section of swarmrt is (run configs, hub profiles, robots files, [mocap]):
+# an unknown key is an error, no value is converted to another type (TOML's `true` is not a
+# loss of 1.0, "7" is not a seed; an int where a float goes is fine), and a loaded config is frozen.
+SECTION = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = SECTION
 
 
 class RunConfig(_Section):

@@ -52,6 +52,11 @@ def write(tmp_path: Path, name: str, text: str) -> str:
         ("[run]\nrobots = 0\n", "`run.robots`"),
         ("[sim]\nrobots = 3\n", "unknown key `sim`"),
         ("[link\n", "not valid TOML"),
+        # No value is converted to another type: a TOML true is not a loss of 1.0, nor "7" a seed.
+        ("[link]\nloss = true\n", "`link.loss`: Input should be a valid number"),
+        ("[run]\nrobots = true\n", "`run.robots`: Input should be a valid integer"),
+        ("[run]\nrate = '10'\n", "`run.rate`: Input should be a valid number"),
+        ("[run]\nseed = '7'\n", "`run.seed`: Input should be a valid integer"),
     ],
 )
 def test_bad_config_names_file_and_key(tmp_path: Path, capsys: pytest.CaptureFixture[str], config_text: str, expected: str) -> None:
@@ -66,6 +71,12 @@ def test_bad_override_names_the_key(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["sim", GOSSIP, "--set", "link.latency=-1"]) == 2
     err = capsys.readouterr().err.strip()
     assert "--set" in err and "`link.latency`" in err and len(err.splitlines()) == 1
+
+
+def test_an_override_keeps_its_toml_type_and_an_int_is_a_float_where_one_goes(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sim", GOSSIP, "--set", "link.loss=true"]) == 2
+    assert "`link.loss`: Input should be a valid number" in capsys.readouterr().err
+    assert validate({"run": {"duration": 2}, "world": {"arena": [1, 2]}}).run.duration == 2.0
 
 
 @pytest.mark.parametrize(

@@ -29,16 +29,16 @@ import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, Field, ValidationError, field_validator
 
-from swarmrt.config import ConfigError, read_toml
+from swarmrt.config import SECTION, ConfigError, read_toml
 
 DEFAULT_STALENESS = 0.2
 NATNET_COMMAND_PORT = 1510
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = SECTION
 
 
 def _host_port(text: str) -> str:
@@ -81,6 +81,11 @@ class MocapConfig(_Section):
     staleness: float = Field(DEFAULT_STALENESS, gt=0, description="s without a fresh pose before a body is lost")
     origin: tuple[float, float] = Field((0.0, 0.0), description="the capture origin in the arena frame (m)")
     yaw_offset: float = Field(0.0, description="rad: the capture plane's rotation into the arena frame")
+
+    @field_validator("origin", mode="before")
+    @classmethod
+    def _origin_from_toml(cls, origin: Any) -> Any:
+        return tuple(origin) if isinstance(origin, list) else origin  # TOML's [x, y]; each still a strict float
 
     @field_validator("bodies")
     @classmethod

@@ -28,9 +28,9 @@ from typing import Any, Callable
 
 import numpy as np
 import zenoh
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, Field, ValidationError
 
-from swarmrt.config import ConfigError, LinkConfig, config_error, read_toml
+from swarmrt.config import SECTION, ConfigError, LinkConfig, config_error, read_toml
 from swarmrt.drivers.live import wire
 from swarmrt.drivers.live.session import DEFAULT_ENDPOINT, DEFAULT_SWARM, Keys, robot_id_of, zenoh_config, zenoh_reason
 from swarmrt.link import LinkModel
@@ -64,7 +64,7 @@ COUNTER_NAMES = (
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = SECTION
 
 
 class HubSection(_Section):

@@ -21,19 +21,20 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, Field, ValidationError, field_validator, model_validator
 
 from swarmrt.bodies import BodySpec, parse_body
-from swarmrt.config import WORLD_SECTIONS, ConfigError, read_toml
+from swarmrt.config import SECTION, WORLD_SECTIONS, ConfigError, read_toml
 from swarmrt.mocap.config import MocapConfig, mocap_error
 
 
 class RobotEntry(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = SECTION
 
     id: int = Field(ge=0)
     body: str = Field(description='a simulated world kind ("pymunk", "kinematic") or a real body, e.g. "khepera:HOST:PORT"')
-    key_file: Path | None = Field(None, description="a real robot's key file (relative paths: to the robots file)")
+    # A path is a TOML string: the one conversion a strict section makes here.
+    key_file: Path | None = Field(None, strict=False, description="a real robot's key file (relative paths: to the robots file)")
 
     @field_validator("body")
     @classmethod
@@ -62,7 +63,7 @@ class RobotEntry(BaseModel):
 
 
 class RobotsFile(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = SECTION
 
     robots: list[RobotEntry]
     mocap: MocapConfig | None = None
