@@ -18,6 +18,7 @@ import pytest
 from live_harness import children_of, wait_for
 
 from swarmrt.bundled import SCRIPTS
+from swarmrt.commands import STOP
 from swarmrt.config import validate
 from swarmrt.drivers.live import wire
 from swarmrt.drivers.live.launcher import Launch, write_toml
@@ -294,3 +295,77 @@ def test_a_script_error_stops_its_robot_only_and_is_said_once_with_the_time_it_h
     assert len(launch.recorder.series("alive", 1)[0]) == 5  # it stopped at its failing step
     assert len(launch.recorder.series("alive", 0)[0]) >= 15  # the others went on
     assert capfd.readouterr().err.count("script error") == 1
+
+
+class RecordingBody:
+    """A local body (as the Khepera bridge is) that keeps every command with its monotonic time."""
+
+    def __init__(self) -> None:
+        self.commands: list[tuple[float, object]] = []
+
+    def start(self, timeout: float) -> None:
+        pass
+
+    def set_pose(self, pose) -> None:
+        pass
+
+    def command(self, command) -> None:
+        self.commands.append((time.monotonic(), command))
+
+    def sensors(self) -> dict:
+        return {}
+
+    def counters(self) -> dict:
+        return {}
+
+    def fault(self) -> None:
+        return None
+
+    def close(self) -> None:
+        pass
+
+    def driving_since(self, moment: float) -> bool:
+        return any(t > moment and c != STOP for t, c in self.commands)
+
+    def stopped_since(self, moment: float) -> bool:
+        later = [c for t, c in self.commands if t > moment]
+        return bool(later) and all(c == STOP for c in later[-3:])
+
+
+def test_a_real_robot_holds_still_while_its_hub_is_gone_and_drives_again_when_it_is_back(tmp_path, capfd):
+    from swarmrt.drivers.live.robot_process import RobotProcess
+
+    script = tmp_path / "drive.py"
+    script.write_text("def step(robot):\n    robot.set_wheels(0.05, 0.05)\n")
+    endpoint = _endpoint()
+    hub_command = [*LIVE_CLI, "hub", "--listen", endpoint, "--robots", "1", "--swarm", "hubloss"]
+
+    def start_hub() -> subprocess.Popen:
+        return subprocess.Popen(hub_command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    hub = start_hub()
+    body = RecordingBody()
+    robot = RobotProcess(0, Script.load(script), validate({}), endpoint, Keys("hubloss"), body=body)
+    stop = threading.Event()
+    thread = threading.Thread(target=robot.run, args=(stop, {"epoch": time.time() + 0.5, "duration": None}))
+    thread.start()
+    try:
+        assert wait_for(lambda: body.driving_since(0.0), timeout=30)
+        killed = time.monotonic()
+        hub.kill()  # SIGKILL: no goodbye from the hub
+        hub.wait()
+        assert wait_for(lambda: body.stopped_since(killed), timeout=5)
+        # Within a control step or two of the hub's death (10 Hz), not at the end of the run.
+        first_stop = next(t for t, c in body.commands if t > killed and c == STOP)
+        assert first_stop - killed < 0.5
+        back = time.monotonic()
+        hub = start_hub()
+        assert wait_for(lambda: body.driving_since(back), timeout=30)
+    finally:
+        stop.set()
+        thread.join(15)
+        hub.kill()
+        hub.wait()
+    err = capfd.readouterr().err
+    assert "the hub is gone: the robot holds still until it is back" in err and "the hub is back" in err
+    assert robot.counters["hub_losses"] == 1

@@ -8,7 +8,7 @@ import pytest
 from live_harness import packet, running_hub, wait_for
 
 from swarmrt.drivers.live import wire
-from swarmrt.drivers.live.security import access_control, hub_security, launch_credentials
+from swarmrt.drivers.live.security import access_control, example_access_control, hub_security, launch_credentials
 from swarmrt.drivers.live.session import Keys, open_client
 
 KEYS = Keys("secure")
@@ -109,3 +109,14 @@ def test_motion_capture_publishes_poses_and_nothing_else(roles_hub):
     assert heard == {KEYS.of("pose", 1)}
     assert wait_for(lambda: hub.counters["poses_malformed"] >= 1)  # the hub heard the pose too (b"x" is no pose)
     assert hub.counters["packets_in"] == 0
+
+
+def test_the_shipped_access_control_example_is_what_the_hub_builds():
+    from pathlib import Path
+
+    import swarmrt
+
+    profiles = Path(swarmrt.__file__).parent / "hub_profiles"
+    assert (profiles / "access_control.example.json5").read_text() == example_access_control(profiles / "users.example.txt"), \
+        "stale: regenerate it with python -c 'from swarmrt.drivers.live.security import example_access_control; " \
+        "print(example_access_control(\"swarmrt/hub_profiles/users.example.txt\"), end=\"\")' > swarmrt/hub_profiles/access_control.example.json5"

@@ -221,3 +221,18 @@ def test_a_secure_launch_listens_on_plain_loopback_only(keys, monkeypatch, capsy
     for endpoint in ("tcp/192.0.2.10:7447", "tls/127.0.0.1:7447"):
         assert main(["launch", "gossip", "--robots", "2", "--secure", str(keys.users), "--listen", endpoint]) == 2
         assert "a secure launch runs all its processes on this machine" in capsys.readouterr().err
+
+
+def test_a_robot_may_watch_the_hubs_liveliness_and_no_other_robots(keys):
+    with tls_hub(keys, mutual=True) as (endpoint, hub), \
+            zenoh.open(zenoh_config("client", connect=[endpoint], credentials=login(keys, "robot1"),
+                                    tls=client_tls(keys.role("robot1")))) as robot1, \
+            zenoh.open(zenoh_config("client", connect=[endpoint], credentials=login(keys, "robot0"),
+                                    tls=client_tls(keys.role("robot0")))) as robot0:
+        robot1.liveliness().declare_token(KEYS.of("alive", 1))
+        seen: set[str] = set()
+        for key in (KEYS.of("alive", "hub"), KEYS.of("alive")):  # its right, and more than its right
+            robot0.liveliness().declare_subscriber(key, lambda sample: seen.add(str(sample.key_expr)), history=True)
+        assert wait_for(lambda: seen, timeout=10)
+        time.sleep(0.5)  # anything else the hub would let through has come by now
+    assert seen == {KEYS.of("alive", "hub")}

@@ -32,7 +32,7 @@ from pydantic import BaseModel, Field, ValidationError
 
 from swarmrt.config import SECTION, ConfigError, LinkConfig, config_error, read_toml
 from swarmrt.drivers.live import wire
-from swarmrt.drivers.live.session import DEFAULT_ENDPOINT, DEFAULT_SWARM, Keys, robot_id_of, zenoh_config, zenoh_reason
+from swarmrt.drivers.live.session import DEFAULT_ENDPOINT, DEFAULT_SWARM, HUB, Keys, robot_id_of, zenoh_config, zenoh_reason
 from swarmrt.link import LinkModel
 from swarmrt.seeding import generator
 
@@ -133,6 +133,7 @@ class Hub:
         with opened as session:
             tx = session.declare_subscriber(self.keys.of("tx"), self._on_sample("tx"))
             pose = session.declare_subscriber(self.keys.of("pose"), self._on_sample("pose"))
+            token = session.liveliness().declare_token(self.keys.of("alive", HUB))
             if ready is not None:
                 ready()
             next_counters = next_links = time.monotonic()
@@ -154,6 +155,7 @@ class Hub:
                     self._wake.wait(min(wait, _MAX_IDLE))
             self.counters["unprocessed"] = len(self._incoming)  # received, never taken in: the hub ran behind
             session.put(self.keys.counters, wire.encode_map(self._counters_message()))
+            token.undeclare()
             tx.undeclare()
             pose.undeclare()
         return self.counters

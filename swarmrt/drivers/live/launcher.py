@@ -51,7 +51,7 @@ from swarmrt.drivers.live.mocap_process import MOCAP
 from swarmrt.drivers.live.observer import Observer
 from swarmrt.drivers.live.process import LAUNCHER_PID_ENV
 from swarmrt.drivers.live.security import is_loopback, launch_credentials
-from swarmrt.drivers.live.session import DEFAULT_ENDPOINT, DEFAULT_SWARM, Keys, open_client, robot_id_of
+from swarmrt.drivers.live.session import DEFAULT_ENDPOINT, DEFAULT_SWARM, HUB, Keys, open_client, robot_id_of
 from swarmrt.drivers.live.robots_file import RobotsFile
 from swarmrt.drivers.live.world_process import WORLD
 from swarmrt.recorder import Packets, Recorder, Sink, run_summary
@@ -83,7 +83,7 @@ def packet_rates(counter_rates: Mapping[str, float]) -> dict[str, float]:
 
 
 # Processes on the bus that are not robots.
-_SERVICES = {WORLD, MOCAP}
+_SERVICES = {WORLD, MOCAP, HUB}
 
 
 class LaunchError(RuntimeError):

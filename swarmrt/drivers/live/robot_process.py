@@ -45,7 +45,7 @@ from swarmrt.drivers.clocks import RobotClocks
 from swarmrt.drivers.collector import fewer_collections
 from swarmrt.drivers.live import wire
 from swarmrt.drivers.live.process import sleep_until, wait_for_start
-from swarmrt.drivers.live.session import Keys, Tls, open_client
+from swarmrt.drivers.live.session import HUB, Keys, Tls, open_client
 from swarmrt.recorder import Sink
 from swarmrt.runtime import Delivery, RobotRuntime, Script
 from swarmrt.bodies import Body
@@ -145,6 +145,8 @@ class RobotProcess:
         self._epoch = 0.0
         self._body_fault: str | None = None  # the body's fault at the last step
         self._failure_time: float | None = None  # the run time of the step the script failed in
+        self._hub_up: bool | None = None  # the hub's liveliness token, watched with a local body; None: not heard yet
+        self._hub_said: bool | None = None  # what was last said about it
         self._session_id = ""
 
     def run(self, stop: threading.Event, start: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -193,7 +195,12 @@ class RobotProcess:
         if self._local_body is None:
             return ()
         poses = session.declare_subscriber(self.keys.of("pose", self.id), self._on_pose)
-        return session.declare_publisher(self.keys.of("sense", self.id)), session.declare_publisher(self.keys.of("cmd", self.id)), poses
+        hub = session.liveliness().declare_subscriber(self.keys.of("alive", HUB), self._on_hub, history=True)
+        return (session.declare_publisher(self.keys.of("sense", self.id)), session.declare_publisher(self.keys.of("cmd", self.id)),
+                poses, hub)
+
+    def _on_hub(self, sample: zenoh.Sample) -> None:
+        self._hub_up = sample.kind == zenoh.SampleKind.PUT
 
     def _on_pose(self, sample: zenoh.Sample) -> None:
         try:
@@ -251,9 +258,12 @@ class RobotProcess:
         packet, command = self.runtime.step(now, self._inbox(now), sensors)
         if packet is not None:
             tx.put(packet)
+        if local and not self._hub_up:
+            command = STOP  # no radio, no ground truth: a real robot does not drive blind
         self.body.command(command)
         if local:
-            sense, cmd, _ = local
+            self._watch_hub(now)
+            sense, cmd, *_ = local
             sense.put(wire.encode_map(sensors))
             cmd.put(wire.encode_command(command))
         logs = self.runtime.take_logs()
@@ -263,6 +273,28 @@ class RobotProcess:
                 self.sink.metrics(self._epoch + now, self.id, dict(logs))
         self._log_failure()
         self._watch_body(now)
+
+    def _watch_hub(self, now: float) -> None:
+        """Say when the hub goes (the robot then holds still) and when it is back, or that it has not
+        been heard of a second into the run (through a router whose hub is down)."""
+        up = bool(self._hub_up)
+        if self._hub_said is None:
+            if self._hub_up is None and self.counters["steps"] < self.config.run.rate:
+                return  # its token is on its way: held still meanwhile, nothing to say yet
+            if up:
+                self._hub_said = True  # heard at the start
+                return
+        if up == self._hub_said:
+            return
+        self._hub_said = up
+        if not up:
+            self.counters["hub_losses"] += 1
+        text = "the hub is back" if up else "the hub is gone: the robot holds still until it is back"
+        if self._hub_up is None:
+            text = "no word from the hub: the robot holds still until it is heard"
+        print(f"swarmrt robot {self.id}: {text}", file=sys.stderr, flush=True)
+        if self.sink is not None:
+            self.sink.event(self._epoch + now, self.id, text)
 
     def _watch_body(self, now: float) -> None:
         """Note the body's fault (a dead robot, a silent link) when it starts or ends; the report carries it."""

@@ -21,7 +21,12 @@ import zenoh
 from swarmrt.config import ConfigError
 from swarmrt.drivers.live import DEFAULT_ENDPOINT, DEFAULT_SWARM
 
-__all__ = ["DEFAULT_ENDPOINT", "DEFAULT_SWARM", "Keys", "Tls", "client_tls", "free_loopback_port", "open_client", "open_router", "read_credentials", "robot_id_of", "zenoh_config", "zenoh_reason"]
+__all__ = ["DEFAULT_ENDPOINT", "DEFAULT_SWARM", "HUB", "Keys", "Tls", "client_tls", "free_loopback_port", "open_client", "open_router", "read_credentials", "robot_id_of", "zenoh_config", "zenoh_reason"]
+
+
+# The hub's liveliness token is alive/<HUB>: a robot process driving a real body watches it and
+# holds its robot still while the hub is gone.
+HUB = "hub"
 
 
 @dataclass(frozen=True)
