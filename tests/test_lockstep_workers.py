@@ -103,7 +103,8 @@ def test_a_failing_robot_on_a_worker_stops_alone_as_in_one_process(tmp_path: Pat
     assert events == [(0.4, 3, "RuntimeError: robot three gives up")]
     assert sent[3] == 4 and all(count == 20 for i, count in enumerate(sent) if i != 3)
     assert runs[2] == runs[1]
-    assert "robot five says hello" in capfd.readouterr().err
+    printed = capfd.readouterr()  # what a robot prints goes to stdout, on a worker as in the lockstep's process
+    assert "robot five says hello" in printed.out and "robot five says hello" not in printed.err
 
 
 def test_reset_and_run_again_is_the_one_process_run(tmp_path: Path) -> None:
@@ -247,3 +248,4 @@ def test_ctrl_c_stops_a_run_on_workers_cleanly_and_keeps_what_was_recorded(tmp_p
     assert err.strip().splitlines()[-1] == "swarmrt: interrupted" and "Traceback" not in err
     assert (out / "metrics.csv").read_text().count("\n") > 6  # the steps before Ctrl-C are there
     assert _wait_gone(workers)
+

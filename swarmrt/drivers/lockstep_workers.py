@@ -106,9 +106,15 @@ class RobotWorkers:
         self.broken = False  # an exchange failed: the workers are stopped
         # Stopped at garbage collection or exit if close() was not called: no stray process.
         self._finalizer = weakref.finalize(self, _stop, self._processes)
-        for _ in groups[1:]:
-            self._processes.append(subprocess.Popen([sys.executable, "-m", __name__], stdin=subprocess.PIPE,
-                                                    stdout=subprocess.PIPE))
+        # A worker's stdout is the protocol's; what its robots print goes to this process's stdout,
+        # handed over as another descriptor, as the robots stepped here print.
+        prints = os.dup(sys.stdout.fileno() if _has_fileno(sys.stdout) else 1)  # not 1: a worker's 1 is the pipe
+        try:
+            for _ in groups[1:]:
+                self._processes.append(subprocess.Popen([sys.executable, "-m", __name__, str(prints)], stdin=subprocess.PIPE,
+                                                        stdout=subprocess.PIPE, pass_fds=(prints,)))
+        finally:
+            os.close(prints)
         code = marshal.dumps(script.code)
         for w, group in enumerate(groups):
             self._send(w, ("load", str(script.path), code, group, robots, params, packet_bytes, seed, decode))
@@ -423,15 +429,23 @@ def serve(requests: IO[bytes], replies: IO[bytes]) -> None:
             _write(replies, ("ok", reply))
 
 
+def _has_fileno(stream: IO[str]) -> bool:
+    try:
+        stream.fileno()
+    except (AttributeError, OSError, ValueError):  # a stream without a descriptor (pytest's capture, StringIO)
+        return False
+    return True
+
+
 def main() -> None:
-    """`python -m swarmrt.drivers.lockstep_workers`: serve the lockstep on stdin and stdout."""
+    """`python -m swarmrt.drivers.lockstep_workers [PRINTS_FD]`: serve the lockstep on stdin and stdout."""
     # Ctrl-C reaches the whole process group; the lockstep decides what it means (it finishes
     # the run and closes the workers' stdin), so a worker leaves only when its stdin ends.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # The protocol owns the original stdout; anything else written to stdout (a script's
-    # print(), a C library) goes to stderr instead.
+    # print(), a C library) goes to the lockstep's stdout (PRINTS_FD), or stderr without one.
     protocol_out = os.fdopen(os.dup(1), "wb")
-    os.dup2(2, 1)
+    os.dup2(int(sys.argv[1]) if len(sys.argv) > 1 else 2, 1)
     serve(sys.stdin.buffer, protocol_out)
 
 
