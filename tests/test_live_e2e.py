@@ -369,3 +369,29 @@ def test_a_real_robot_holds_still_while_its_hub_is_gone_and_drives_again_when_it
     err = capfd.readouterr().err
     assert "the hub is gone: the robot holds still until it is back" in err and "the hub is back" in err
     assert robot.counters["hub_losses"] == 1
+
+
+def test_a_robot_check_without_robot_or_hub_fails_within_seconds_with_the_reason(tmp_path):
+    key = tmp_path / "robot.key"
+    key.write_text("ab" * 32 + "\n")
+    key.chmod(0o600)
+    nowhere = f"127.0.0.1:{free_loopback_port()}"  # no agent there, and no hub on the other port either
+    started = time.monotonic()
+    result = subprocess.run([*LIVE_CLI, "robot", "--id", "3", "gossip", "--body", f"khepera:{nowhere}", "--body-key", str(key),
+                             "--hub", _endpoint(), "--start", "now", "--duration", "5"], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and "no answer to HELLO" in result.stderr
+    assert time.monotonic() - started < 20  # the bridge's 5 s, plus the start-up of a Python process
+
+
+def test_a_robot_process_says_when_its_hub_does_not_answer():
+    robot = subprocess.Popen([*LIVE_CLI, "robot", "--id", "0", "gossip", "--hub", _endpoint(), "--start", "now"],
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        import select
+
+        ready, _, _ = select.select([robot.stderr], [], [], 30)  # it waits for its hub as long as it takes, and says so
+        line = robot.stderr.readline() if ready else ""
+    finally:
+        robot.kill()
+        robot.wait()
+    assert "swarmrt robot 0: waiting for the hub at tcp/127.0.0.1:" in line and "is it running" in line

@@ -36,7 +36,7 @@ import sys
 import threading
 import time
 from collections import Counter, deque
-from typing import Any
+from typing import Any, Callable
 
 import zenoh
 
@@ -55,6 +55,8 @@ from swarmrt.commands import STOP, Command, Sensors
 REPORT_PERIOD = 0.5
 # Seconds a body has to report before the robot gives up (a real robot: telemetry flowing).
 BODY_START_TIMEOUT = 5.0
+# s without an answer from the hub before a robot process says it is waiting for it
+HUB_WAIT_NOTICE = 3.0
 # A pose from motion capture older than this (s, by this machine's clock) is no longer given to the script.
 POSE_MAX_AGE = 1.0
 
@@ -155,7 +157,10 @@ class RobotProcess:
         `start` is {"epoch": s, "duration": s or None}; None means ask the launcher (`start` key).
         """
         try:
-            with open_client(self._hub, self._credentials, self._tls, stop) as session:
+            if self._local_body is not None:
+                # The robot answers or the process ends with the reason now, whether or not a hub is up.
+                self._local_body.start(BODY_START_TIMEOUT)
+            with open_client(self._hub, self._credentials, self._tls, stop, check=self._waiting_for_hub()) as session:
                 self._session_id = str(session.info.zid())
                 self.body = self._local_body or WorldLink(session, self.keys, self.id)
                 try:
@@ -168,9 +173,24 @@ class RobotProcess:
                 self._local_body.close()  # however the run ended, even before the session opened
         return status
 
+    def _waiting_for_hub(self) -> Callable[[], None]:
+        """What open_client calls between attempts: says once, after HUB_WAIT_NOTICE s, that the hub is not answering."""
+        since = time.monotonic()
+        said = False
+
+        def check() -> None:
+            nonlocal said
+            if not said and time.monotonic() - since >= HUB_WAIT_NOTICE:
+                said = True
+                print(f"swarmrt robot {self.id}: waiting for the hub at {self._hub} (is it running, and listening there?)",
+                      file=sys.stderr, flush=True)
+
+        return check
+
     def _run_with(self, session: zenoh.Session, stop: threading.Event, start: dict[str, Any] | None) -> dict[str, Any]:
         assert self.body is not None
-        self.body.start(BODY_START_TIMEOUT)
+        if self._local_body is None:
+            self.body.start(BODY_START_TIMEOUT)  # a local body has started already (run)
         rx = session.declare_subscriber(self.keys.of("rx", self.id), lambda s: self._rx.append(s.payload.to_bytes()))
         tx = session.declare_publisher(self.keys.of("tx", self.id))
         log = session.declare_publisher(self.keys.of("log", self.id))
