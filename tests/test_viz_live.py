@@ -108,3 +108,39 @@ def test_a_collector_file_that_keeps_growing_is_given_up_on_and_said_so(tmp_path
         done.set()
         writer.join()
     assert f"{path} was still growing 0.6 s after its senders closed" in capsys.readouterr().err
+
+
+def test_a_collector_ends_when_its_owner_is_killed(tmp_path):
+    import os
+    import signal
+    import time
+
+    owner = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom swarmrt.viz.processes import Collector\n"
+                              f"c = Collector({str(tmp_path / 'run.rrd')!r})\nprint(c.pid, flush=True)\ntime.sleep(60)\n"],
+                             stdout=subprocess.PIPE, text=True)
+    collector = None
+    try:
+        collector = int(owner.stdout.readline())
+        owner.kill()  # SIGKILL: the owner cannot stop it
+        owner.wait()
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline and not _ended(collector):
+            time.sleep(0.05)
+        assert _ended(collector)
+    finally:
+        if owner.poll() is None:
+            owner.kill()
+            owner.wait()
+        if collector is not None and Path(f"/proc/{collector}").exists():
+            try:
+                os.kill(collector, signal.SIGKILL)  # ours: the collector this test's owner started
+            except ProcessLookupError:
+                pass
+
+
+def _ended(pid: int) -> bool:
+    """The process is gone, or a zombie (its parent, init here, has not reaped it yet)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True

@@ -18,6 +18,8 @@ from pathlib import Path
 from types import TracebackType
 from urllib.parse import quote
 
+from swarmrt.lifetime import signal_on_parent_death
+
 LOOPBACK = "127.0.0.1"
 _READY_TIMEOUT = 10.0  # s a fresh rerun process gets to open its port
 _STOP_TIMEOUT = 5.0  # s a rerun process gets to write its file after SIGINT
@@ -76,12 +78,13 @@ def _wait_for_port(process: subprocess.Popen, port: int) -> None:
     raise TimeoutError(f"rerun did not open port {port} within {_READY_TIMEOUT} s")
 
 
-def start_rerun(arguments: list[str], port: int, *, detached: bool = False) -> subprocess.Popen:
+def start_rerun(arguments: list[str], port: int, *, detached: bool = False, owned: bool = False) -> subprocess.Popen:
     """Start `rerun --bind 127.0.0.1 --port PORT ARGUMENTS` and wait until it listens.
 
     `detached` puts it in its own session, out of reach of the terminal's Ctrl-C: a viewer
     then outlives swarmrt, a collector lives until its owner stops it. Either way the
-    caller owns a process it did not leave to the user and must `stop` it.
+    caller owns a process it did not leave to the user and must `stop` it. `owned`: it gets
+    SIGINT (it finishes its file) when the thread that started it ends, even by SIGKILL.
     """
     command = [rerun_executable(), "--bind", LOOPBACK, "--port", str(port), *arguments]
     process = subprocess.Popen(
@@ -91,9 +94,14 @@ def start_rerun(arguments: list[str], port: int, *, detached: bool = False) -> s
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         start_new_session=detached,
+        preexec_fn=_finish_with_owner if owned else None,
     )
     _wait_for_port(process, port)
     return process
+
+
+def _finish_with_owner() -> None:
+    signal_on_parent_death(signal.SIGINT)
 
 
 def stop(process: subprocess.Popen) -> None:
@@ -149,7 +157,7 @@ class Collector:
         self.rrd = Path(rrd)
         self.rrd.parent.mkdir(parents=True, exist_ok=True)
         self.port = port if port is not None else free_port()
-        self.process = start_rerun(["--save", str(self.rrd)], self.port, detached=True)
+        self.process = start_rerun(["--save", str(self.rrd)], self.port, detached=True, owned=True)
 
     @property
     def url(self) -> str:

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import ctypes
 import os
 import signal
-import sys
 import threading
 import time
 
@@ -13,10 +11,10 @@ import zenoh
 
 from swarmrt.drivers.live import wire
 from swarmrt.drivers.live.session import Keys
+from swarmrt.lifetime import signal_on_parent_death
 
 # Set by the launcher in its children's environment: the launcher's pid.
 LAUNCHER_PID_ENV = "SWARMRT_LAUNCHER_PID"
-_PR_SET_PDEATHSIG = 1
 # How often a process waiting for the start asks the launcher again.
 _START_POLL = 0.1
 
@@ -24,10 +22,8 @@ _START_POLL = 0.1
 def die_with_launcher() -> None:
     """If started by a launcher, get SIGTERM when it dies (Linux), so no process outlives it."""
     launcher = os.environ.get(LAUNCHER_PID_ENV)
-    if launcher is None or not sys.platform.startswith("linux"):
+    if launcher is None or not signal_on_parent_death(signal.SIGTERM):
         return
-    libc = ctypes.CDLL(None, use_errno=True)
-    libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
     if os.getppid() != int(launcher):  # the launcher died before prctl took effect
         os.kill(os.getpid(), signal.SIGTERM)
 
