@@ -125,6 +125,7 @@ def test_a_killed_robot_vanishes_from_neighbor_tables_and_a_restarted_one_resync
     after = [k for t, k in zip(times, known) if t > restarted]
     assert after and after[-1] == robots  # the restarted robot learned every key again
     assert result["live_robots_reported"] == robots
+    assert result["live_robots_exited"] == {victim: -signal.SIGKILL}  # the summary says so, besides the event
 
 
 @pytest.fixture
@@ -236,6 +237,9 @@ def test_a_stopped_launch_ends_every_process_and_still_writes_the_summary(tmp_pa
     assert launcher.returncode == 130, err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["live_interrupted"] is True and summary["live_robot_steps"] > 0
+    # The time and steps it ran, not its 60 s duration's
+    assert 0 < summary["sim_time"] < 60 and summary["steps"] == round(summary["sim_time"] * 10)
+    assert summary["robot_steps_per_s"] > 0.5 * 3 * 10
     assert (out / "metrics.csv").stat().st_size > 0
     assert wait_for(lambda: not any(Path(f"/proc/{pid}").exists() for pid in started), timeout=10), "orphans left"
 

@@ -58,6 +58,7 @@ def test_tracker_loses_an_untracked_body_at_once_and_a_silent_one_after_the_stal
 def _write(tmp_path: Path, text: str, name: str = "lab.toml") -> Path:
     path = tmp_path / name
     path.write_text(text)
+    (tmp_path / "k0.key").write_text("ab" * 32 + "\n")  # the key file LAB names
     return path
 
 
@@ -120,6 +121,7 @@ def test_a_robots_file_says_who_is_real_and_who_is_simulated(tmp_path):
         (('body = "pymunk"', 'body = "bogus"'), "`robots.1.body`: unknown body 'bogus'"),
         (('[mocap]\nsource = {kind = "natnet", up_axis = "y"}\nbodies = {K00 = 0}', ""), "real robots [0] need a [mocap] table"),
         (('up_axis = "y"', 'up_axis = "x"'), "`mocap.source.up_axis`"),
+        (('key_file = "k0.key"', 'key_file = "lost.key"'), "`robots.0`: key_file "),
     ],
 )
 def test_a_bad_robots_file_names_the_file_and_key(tmp_path, change, message):

@@ -26,6 +26,11 @@ from typing import Any, Protocol
 from swarmrt.commands import Command, Sensors
 
 
+# A real body names its link's counters with this prefix (`Body.counters`); the launcher sums the
+# integer ones over robots into the summary's `live_link`.
+LINK_COUNTERS = "link_"
+
+
 class BodyError(Exception):
     """A body that cannot be reached or is not ready, phrased for the user (names the robot and address)."""
 

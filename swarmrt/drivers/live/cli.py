@@ -285,6 +285,9 @@ def cmd_launch(args: argparse.Namespace) -> int:
     if args.robots_file is not None:
         from swarmrt.drivers.live.robots_file import load_robots_file
 
+        if args.robots is not None:  # it would be ignored: the file names every robot
+            raise ConfigError(f"--robots: the robots file {args.robots_file} says which robots run; leave --robots out")
+
         robots_file = load_robots_file(args.robots_file)
         try:
             robots_file.check_world_kind(config.world.kind)
@@ -314,6 +317,11 @@ def cmd_launch(args: argparse.Namespace) -> int:
     note = overload_note(summary, config)
     if note is not None:
         print(f"swarmrt launch: note: {note}", file=sys.stderr)
+    exited = summary["live_robots_exited"]
+    if exited:
+        gone = ", ".join(f"robot {robot} (status {code})" for robot, code in exited.items())
+        print(f"swarmrt launch: note: robot processes ended before the run did: {gone}; their robots stopped, "
+              "the others went on", file=sys.stderr)
     return 130 if summary["live_interrupted"] else 0
 
 

@@ -60,7 +60,10 @@ class ForkedProcess:
 
     def send_signal(self, signum: int) -> None:
         if self.returncode is None:  # a reaped pid may already belong to another process
-            os.kill(self.pid, signum)
+            try:
+                os.kill(self.pid, signum)
+            except ProcessLookupError:
+                pass  # it has just ended; the template's word of its exit is on its way (as Popen.send_signal)
 
     def kill(self) -> None:
         self.send_signal(signal.SIGKILL)

@@ -43,6 +43,7 @@ from typing import Any, Mapping, Sequence, TextIO
 import tomli_w
 import zenoh
 
+from swarmrt.bodies.base import LINK_COUNTERS
 from swarmrt.config import Config, ConfigError, LinkConfig
 from swarmrt.drivers.live import wire
 from swarmrt.drivers.live.forkserver import ForkedProcess, ForkServer
@@ -198,6 +199,8 @@ class Launch:
         self.children: list[_Child] = []
         self.epoch: float | None = None
         self.interrupted = False
+        self.ran_for = 0.0  # s of the run's time that passed before it ended (its duration, unless interrupted)
+        self.exited_robots: dict[int, int] = {}  # robot -> exit status of a robot process that ended before the run
         self.startup_time = 0.0
         self.wall_time = 0.0
         self._observed = _Observed()
@@ -322,6 +325,8 @@ class Launch:
                 except KeyboardInterrupt:
                     self.interrupted = True  # Ctrl-C ends the run like its duration does, summary included
                     self._status(None)
+                if self.epoch is not None:
+                    self.ran_for = min(self.config.run.duration, max(0.0, time.time() - self.epoch))
                 # Robots first: a real robot's process stops its robot as it exits.
                 self._stop_children(("robot",), wait=GRACE, let_finish=not self.interrupted)
                 self._stop_children(("world", MOCAP), wait=GRACE)
@@ -522,6 +527,7 @@ class Launch:
             if child.role != "robot" or starting:
                 name = child.role if child.robot is None else f"robot {child.robot}"
                 raise LaunchError(f"the {name} process exited with status {code}")
+            self.exited_robots[child.robot] = code
             self._event(child.robot, f"robot process exited with status {code}")
 
     def _over(self) -> bool:
@@ -583,9 +589,12 @@ class Launch:
         )
         failed = [int(who) for who, s in robots.items() if s.get("failure")]
         run = self.config.run
-        summary = run_summary(robots=run.robots, seed=run.seed, steps=round(run.duration * run.rate), sim_time=run.duration,
-                              wall_time=self.wall_time, robot_steps_per_s=robot_steps / run.duration, packets=packets,
+        # An interrupted run ends early: its steps and time are those it ran, not its duration's.
+        ran = self.ran_for
+        summary = run_summary(robots=run.robots, seed=run.seed, steps=round(ran * run.rate), sim_time=ran,
+                              wall_time=self.wall_time, robot_steps_per_s=robot_steps / ran if ran else None, packets=packets,
                               robot_counts=totals, failed_robots=failed, lambda2=lambda2)
+        link = {name: total for name, total in sorted(totals.items()) if name.startswith(LINK_COUNTERS)}
         return summary | {
             "live_startup_s": round(self.startup_time, 2),
             "live_robot_steps": robot_steps,
@@ -599,5 +608,7 @@ class Launch:
             "live_robots_reported": len(robots),
             "live_body_faults": sorted(self.faulted_robots | {int(who) for who, s in robots.items() if s.get("body_fault")}),
             "live_interrupted": self.interrupted,
+            # Robot processes that ended before the run did (a crash, a kill): robot -> exit status.
+            "live_robots_exited": dict(sorted(self.exited_robots.items())),
             "live_hub_rejected": sum(hub.get(name, 0) for name in COUNTER_NAMES if name in ("malformed", "oversized", "spoofed", "unknown_robot")),
-        }
+        } | ({"live_link": link} if link else {})  # the real robots' links (docs/real-robots.md), summed

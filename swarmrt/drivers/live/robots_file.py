@@ -50,6 +50,8 @@ class RobotEntry(BaseModel):
     def _key_for_real_only(self) -> "RobotEntry":
         if self.simulated and self.key_file is not None:
             raise ValueError(f"key_file is for a real robot; robot {self.id} is simulated ({self.body})")
+        if self.key_file is not None and not self.key_file.is_file():  # here, not once its robot process has started
+            raise ValueError(f"key_file {self.key_file}: no such file")
         return self
 
     @property
