@@ -185,3 +185,11 @@ def test_the_emulators_natnet_bytes_are_what_the_natnet_package_reads():
     assert frame.prefix.frame_number == 42
     assert [(b.id_num, b.tracking_valid) for b in frame.rigid_bodies] == [(1, True), (2, False)]
     assert frame.rigid_bodies[0].pos == pytest.approx((1.0, 0.05, -2.0))
+
+
+def test_robots_given_beside_a_robots_file_are_an_error_not_ignored(tmp_path, capsys):
+    from swarmrt.cli import main
+
+    path = _write(tmp_path, LAB)
+    assert main(["launch", "gossip", "--robots", "5", "--robots-file", str(path)]) == 2
+    assert f"--robots: the robots file {path} says which robots run" in capsys.readouterr().err
