@@ -384,6 +384,7 @@ def test_a_robot_check_without_robot_or_hub_fails_within_seconds_with_the_reason
     result = subprocess.run([*LIVE_CLI, "robot", "--id", "3", "gossip", "--body", f"khepera:{nowhere}", "--body-key", str(key),
                              "--hub", _endpoint(), "--start", "now", "--duration", "5"], capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and "no answer to HELLO" in result.stderr
+    assert result.stderr.count("robot 3:") == 1 and result.stderr.startswith(f"swarmrt: error: --body khepera:{nowhere}: robot 3:")
     assert time.monotonic() - started < 20  # the bridge's 5 s, plus the start-up of a Python process
 
 

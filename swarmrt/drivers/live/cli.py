@@ -176,7 +176,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
         try:
             robot.run(stop, _start(args))  # a script error is printed as it happens
         except BodyError as error:
-            raise ConfigError(f"robot {args.id}: --body {args.body}: {error}") from None
+            raise ConfigError(f"--body {args.body}: {error}") from None  # the error names the robot
     return 0
 
 
@@ -243,6 +243,8 @@ def cmd_fake_khepera(args: argparse.Namespace) -> int:
         raise ConfigError(f"--robots: at least 1, got {args.robots}")
     if not 0 <= args.port < 65536 or (args.port and args.port + args.robots > 65536):
         raise ConfigError(f"--port: {args.port} .. {args.port + args.robots - 1} are not UDP ports")
+    if args.arena is not None and min(args.arena) <= 0:
+        raise ConfigError(f"--arena: a width and a height in m, both > 0; got {args.arena[0]:g} {args.arena[1]:g}")
     try:
         key = load_key(args.key_file)
         faults = LinkFaults(drop=args.drop, corrupt=args.corrupt, delay=args.delay_ms / 1000, seed=args.seed)

@@ -1,0 +1,26 @@
+"""Bad input to the live commands: one line naming the option, exit status 2, before any socket opens."""
+
+from __future__ import annotations
+
+import pytest
+import zenoh
+
+from swarmrt.drivers.live import cli as live_cli
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["fake-khepera", "--key-file", "KEY", "--arena", "0", "2"], "--arena: a width and a height in m, both > 0; got 0 2"),
+        (["fake-khepera", "--key-file", "KEY", "--robots", "0"], "--robots: at least 1, got 0"),
+        (["fake-khepera", "--key-file", "KEY", "--port", "70000"], "--port: 70000 .. 70000 are not UDP ports"),
+    ],
+)
+def test_a_bad_emulator_option_is_named(argv, message, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(zenoh, "open", lambda *a, **k: pytest.fail("opened a session"))
+    key = tmp_path / "robot.key"
+    key.write_text("ab" * 32 + "\n")
+    key.chmod(0o600)
+    assert live_cli.main([str(key) if arg == "KEY" else arg for arg in argv]) == 2
+    err = capsys.readouterr().err
+    assert err == f"swarmrt: error: {message}\n"
