@@ -3,7 +3,8 @@
 
     python3 dev.py demo        run the demo swarm and print its summary
     python3 dev.py test        run the whole test suite
-    python3 dev.py swarmrt ... run any swarmrt command inside the environment
+    python3 dev.py swarmrt ... run any swarmrt command inside the environment, in the
+                               current directory (so its file arguments are yours)
 
 Needs only Python >= 3.11 with pip and venv. The environment lives in .venv and
 is reinstalled only when pyproject.toml changes, so repeated runs start at once.
@@ -52,13 +53,16 @@ def main(argv: list[str]) -> int:
         return 2
     ensure_environment()
     command, rest = argv[0], argv[1:]
+    # The tests run from the repository (their paths and pytest's settings are its); a swarmrt
+    # command runs where it was typed, so its file arguments (script.py, --out DIR) are the caller's.
+    cwd = ROOT if command == "test" else None
     if command == "test":
         args = [str(BIN / "python"), "-m", "pytest", *rest]
     elif command == "demo":
         args = [str(BIN / "swarmrt"), "demo", *rest]
     else:
         args = [str(BIN / "swarmrt"), *rest]
-    return subprocess.run(args, cwd=ROOT).returncode
+    return subprocess.run(args, cwd=cwd).returncode
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from swarmrt.bundled import RUN_CONFIGS, SCRIPTS
-from swarmrt.cli_common import add_run_options, config_overrides, file_or_builtin, positive_int, print_summary, run_handler
+from swarmrt.cli_common import Parser, add_run_options, config_overrides, file_or_builtin, positive_int, print_summary, run_handler
 from swarmrt.config import ConfigError, load_config
 from swarmrt.runtime import Script
 
@@ -81,6 +81,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from swarmrt.bench import SECTIONS
     from swarmrt.drivers.live.cli import add_commands as add_live_commands
     from swarmrt.drivers.live.cli import add_launch_options
     from swarmrt.experiments.cli import add_commands as add_sweep_commands
@@ -89,8 +90,10 @@ def build_parser() -> argparse.ArgumentParser:
     from swarmrt.viz.cli import add_commands as add_view_commands
     from swarmrt.viz.cli import add_sink_options
 
-    parser = argparse.ArgumentParser(prog="swarmrt", description="Buzz/ARGoS-style swarm runtime")
-    commands = parser.add_subparsers(dest="command", required=True)
+    # Every subcommand's parser, wherever it is registered, is a Parser too (add_subparsers makes its parent's class):
+    # a usage error is one line naming the subcommand.
+    parser = Parser(prog="swarmrt", description="Buzz/ARGoS-style swarm runtime")
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
 
     sim = commands.add_parser("sim", help="run a script on a simulated swarm, lockstep (deterministic)")
     sim.add_argument("script", type=file_or_builtin(SCRIPTS), help=f"controller script: a .py file defining step(robot), or an example ({', '.join(SCRIPTS.names())})")
@@ -111,7 +114,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = commands.add_parser("bench", help="measure speed; prints a table and writes JSON")
     bench.add_argument("--quick", action="store_true", help="tiny sizes, seconds in all (a smoke run)")
-    bench.add_argument("--only", action="append", help="run only these sections (runtime, control, physics, ...)")
+    bench.add_argument("--only", action="append", choices=SECTIONS, metavar="SECTION",
+                       help=f"run only this section, repeatable ({', '.join(SECTIONS)})")
     bench.add_argument("--json", type=Path, default=Path("bench.json"), help="where to write the rows (default bench.json)")
     bench.set_defaults(handler=cmd_bench)
 

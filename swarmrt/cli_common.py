@@ -7,11 +7,42 @@ import signal
 import sys
 import threading
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, NoReturn, Sequence
+
+from pydantic import ValidationError
 
 from swarmrt.bundled import RUN_CONFIGS, Kind
-from swarmrt.config import ConfigError
+from swarmrt.config import ConfigError, RunConfig
 from swarmrt.runtime import ScriptError
+
+
+class Parser(argparse.ArgumentParser):
+    """swarmrt's ArgumentParser: a usage error is one line on stderr naming the (sub)command and its --help, exit status 2.
+
+    `add_subparsers` makes subparsers of their parent's class, so a top-level `Parser` makes every
+    subcommand's parser one too, wherever the subcommand is registered.
+    """
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+    def parse_args(self, args: Sequence[str] | None = None, namespace: argparse.Namespace | None = None) -> argparse.Namespace:  # type: ignore[override]
+        # argparse hands the arguments a subcommand does not know back to the top-level parser,
+        # which would name itself: the subcommand they were given to says it.
+        namespace, extras = self.parse_known_args(args, namespace)
+        if extras:
+            self._chosen(namespace).error(f"unrecognized arguments: {' '.join(extras)}")
+        return namespace
+
+    def _chosen(self, namespace: argparse.Namespace) -> argparse.ArgumentParser:
+        """The innermost subcommand's parser that `namespace` went through (this one without subcommands)."""
+        parser: argparse.ArgumentParser = self
+        while True:
+            commands = [action for action in parser._actions if isinstance(action, argparse._SubParsersAction)]
+            chosen = commands[0].choices.get(getattr(namespace, commands[0].dest, None)) if commands else None
+            if chosen is None:
+                return parser
+            parser = chosen
 
 
 def file_or_builtin(kind: Kind) -> Callable[[str], Path]:
@@ -48,10 +79,27 @@ def positive_int(text: str) -> int:
     return value
 
 
+# The options that set a key of the run config: --robots N is run.robots = N.
+RUN_OPTIONS = ("robots", "duration", "seed")
+
+
 def config_overrides(args: argparse.Namespace) -> list[str]:
-    """--robots / --duration / --seed (where the command has them) as run.* overrides, then every --set."""
-    picked = {"run.robots": getattr(args, "robots", None), "run.duration": getattr(args, "duration", None), "run.seed": getattr(args, "seed", None)}
-    return [f"{key}={value}" for key, value in picked.items() if value is not None] + list(args.set)
+    """--robots / --duration / --seed (where the command has them) as run.* overrides, then every --set.
+
+    Each option's value is checked here against its run.* key, so a bad one is reported as the
+    option the user typed (`--robots 0: ...`), not as a --set they never gave.
+    """
+    overrides = []
+    for option in RUN_OPTIONS:
+        value = getattr(args, option, None)
+        if value is None:
+            continue
+        try:
+            RunConfig.model_validate({option: value})
+        except ValidationError as error:
+            raise ConfigError(f"--{option} {value:g}: {error.errors()[0]['msg']}") from None
+        overrides.append(f"run.{option}={value}")
+    return overrides + list(args.set)
 
 
 def print_summary(summary: dict[str, Any]) -> None:

@@ -47,8 +47,17 @@ def run_summary(
 ) -> dict[str, Any]:
     """summary.json of any run, `swarmrt sim` and `swarmrt launch` alike (a live run appends its live_* keys).
 
-    `robot_counts` are the robots' runtime counters summed over the swarm.
+    `robot_counts` are the robots' runtime counters summed over the swarm. lambda2_final and
+    lambda2_min are 0.0 where within the eigensolver's round-off of 0: a disconnected swarm's
+    lambda2 comes out 0.0 one step and 1e-16 the next. The edge weights are in [0, 1]
+    (swarmrt.control.connectivity.edge_weights), so the Laplacian's norm is at most 2 (robots - 1),
+    and a backward-stable eigensolver's error is of the order of robots x machine epsilon x that.
     """
+    resolution = 2.0 * robots * max(robots - 1, 0) * float(np.finfo(float).eps)
+
+    def past_round_off(value: float) -> float:
+        return 0.0 if value <= resolution else value
+
     return {
         "robots": robots,
         "seed": seed,
@@ -65,8 +74,8 @@ def run_summary(
         "messages_dropped_oversize": robot_counts.get("messages_dropped_oversize", 0),
         "script_errors": robot_counts.get("script_errors", 0),
         "failed_robots": sorted(failed_robots),
-        "lambda2_final": lambda2[-1] if lambda2 else None,
-        "lambda2_min": min(lambda2) if lambda2 else None,
+        "lambda2_final": past_round_off(lambda2[-1]) if lambda2 else None,
+        "lambda2_min": past_round_off(min(lambda2)) if lambda2 else None,
     }
 
 

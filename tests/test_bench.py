@@ -5,7 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from swarmrt.bench import SECTIONS
+import pytest
+
+from swarmrt.bench import SECTIONS, run_all
 from swarmrt.cli import main
 
 KEYS = {"benchmark", "n", "metric", "value", "unit", "target"}
@@ -28,14 +30,18 @@ def test_quick_bench_writes_a_row_set_per_section(tmp_path: Path, capsys) -> Non
     assert "robot-steps/s" in printed and "real-time factor" in printed
 
 
-def test_unknown_section_is_refused() -> None:
-    try:
-        main(["bench", "--only", "warp-drive"])
-    except SystemExit as stop:
-        assert "warp-drive" in str(stop) and "runtime" in str(stop)
-    else:
-        raise AssertionError("an unknown section must stop the bench")
-    assert "runtime" in SECTIONS
+def test_unknown_section_is_refused(capsys) -> None:
+    # A usage error like any other: one line naming the section and every valid one, exit status 2.
+    with pytest.raises(SystemExit) as stop:
+        main(["bench", "--only", "runtime", "--only", "warp-drive"])
+    assert stop.value.code == 2
+    captured = capsys.readouterr()
+    [line] = captured.err.splitlines()
+    assert line.startswith("swarmrt bench: error: argument --only: invalid choice: 'warp-drive'") and line.endswith("(see swarmrt bench --help)")
+    assert all(repr(name) in line for name in SECTIONS) and "runtime" in SECTIONS
+    assert captured.out == ""  # refused before any section ran
+    with pytest.raises(ValueError, match="unknown bench section.s. warp-drive; choose from runtime, control"):
+        run_all(only=["warp-drive"])
 
 
 def test_live_scale_counts_each_threads_growth_between_two_readings() -> None:

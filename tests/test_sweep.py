@@ -197,6 +197,16 @@ def test_list_shows_the_built_in_specs(capsys: pytest.CaptureFixture[str]) -> No
     assert main(["sweep", "--list"]) == 0
     out = capsys.readouterr().out
     assert "paper-delay" in out and "20 combinations x 20 seeds = 400 runs" in out and "ablation-delay" in out
+    # One column of sizes after the names, however long the longest name (paper-delay-phases).
+    lines = out.splitlines()
+    starts = {len(line) - len(line.split(maxsplit=1)[1]) for line in lines}
+    assert len(lines) >= 5 and len(starts) == 1, out
+
+
+def test_counts_are_singular_for_one() -> None:
+    from swarmrt.experiments.cli import _count
+
+    assert [_count(n, "seed") for n in (0, 1, 2)] == ["0 seeds", "1 seed", "2 seeds"]
 
 
 def test_paper_delay_spec_is_the_paper_protocol() -> None:

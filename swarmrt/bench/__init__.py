@@ -33,7 +33,8 @@ def run_all(quick: bool = False, only: list[str] | None = None) -> list[dict[str
     """Run the sections (all that are installed, or `only`), print the table, return the rows."""
     unknown = set(only or ()) - set(SECTIONS)
     if unknown:
-        raise SystemExit(f"swarmrt bench: unknown section(s) {sorted(unknown)}; choose from {list(SECTIONS)}")
+        # `swarmrt bench --only` refuses these as it parses (its choices are SECTIONS).
+        raise ValueError(f"unknown bench section(s) {', '.join(sorted(unknown))}; choose from {', '.join(SECTIONS)}")
     # What the figures were measured on, how busy and how fast it was: wall-clock rates move with both, ratios do not.
     rows = machine.rows("start")
     for name in only or SECTIONS:

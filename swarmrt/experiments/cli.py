@@ -32,9 +32,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from swarmrt.experiments.sweep import run_sweep
 
     if args.list:
-        for name in SWEEP_SPECS.names():
+        names = SWEEP_SPECS.names()
+        width = max(map(len, names), default=0)
+        for name in names:
             spec = load_spec(name)
-            print(f"{name:<16} {len(spec.combinations())} combinations x {len(spec.seeds)} seeds = {spec.runs} runs: {spec.description}")
+            sizes = f"{_count(len(spec.combinations()), 'combination')} x {_count(len(spec.seeds), 'seed')} = {_count(spec.runs, 'run')}"
+            print(f"{name:<{width}}  {sizes}: {spec.description}")
         return 0
     if args.show is not None:
         print(SWEEP_SPECS.path(args.show).read_text().strip())
@@ -64,6 +67,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         print(f"swarmrt sweep {spec.name}: warning: {errors} script errors (column script_errors of runs.csv); "
               "those robots stopped, so their runs do not measure the controller", file=sys.stderr)
     return 0
+
+
+def _count(n: int, noun: str) -> str:
+    """`1 run`, `2 runs`."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
 
 
 def _positive(text: str) -> int:

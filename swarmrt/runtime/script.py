@@ -40,8 +40,10 @@ class Script:
             raise ScriptError(f"{path}:{error.lineno}: syntax error: {error.msg}") from None
         script = cls(path.resolve(), code)
         probe = script.instantiate(-1)
-        if not callable(getattr(probe, "step", None)):
+        if not hasattr(probe, "step"):
             raise ScriptError(f"{path}: the script defines no step(robot) function")
+        if not callable(step := probe.step):
+            raise ScriptError(f"{path}: the script defines `step`, but as {type(step).__name__} {step!r:.40}, not a function step(robot)")
         return script
 
     def instantiate(self, robot_id: int) -> types.ModuleType:
@@ -51,5 +53,6 @@ class Script:
         try:
             exec(self.code, module.__dict__)
         except Exception as error:
-            raise ScriptError(f"{self.path}: loading the script raised {type(error).__name__}: {error}") from error
+            # The path as the user gave it (Script.load compiles under that name), as every other script error says it.
+            raise ScriptError(f"{self.code.co_filename}: loading the script raised {type(error).__name__}: {error}") from error
         return module

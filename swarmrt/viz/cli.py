@@ -9,7 +9,7 @@ import uuid
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from swarmrt.config import Config
+from swarmrt.config import Config, ConfigError
 from swarmrt.recorder import Sink
 
 if TYPE_CHECKING:
@@ -89,14 +89,24 @@ def sinks_from_args(
     return sinks
 
 
+def native_viewer_can_open() -> bool:
+    """False where the native viewer would fail for want of a screen: X11 or Wayland without a display (ssh, CI, a container)."""
+    return sys.platform in ("darwin", "win32") or has_display()
+
+
 def cmd_view(args: argparse.Namespace) -> int:
     from swarmrt.viz.processes import open_in_viewer
 
+    if not args.rrd.is_file():
+        what = "not a file" if args.rrd.exists() else "no such recording file"
+        raise ConfigError(f"{args.rrd}: {what}")
+    if args.web_port is None and not native_viewer_can_open():
+        raise ConfigError(f"{args.rrd}: no display for the native viewer (DISPLAY and WAYLAND_DISPLAY are unset); "
+                          f"serve it to a browser instead: swarmrt view {args.rrd} --web-port PORT")
     try:
         return open_in_viewer(args.rrd, web_port=args.web_port)
     except ValueError as error:
-        print(f"swarmrt: error: {error}", file=sys.stderr)
-        return 2
+        raise ConfigError(str(error)) from None
 
 
 def add_commands(commands: argparse._SubParsersAction) -> None:
