@@ -65,7 +65,7 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, help="seed of every random choice (run.seed)")
     parser.add_argument("--config", type=file_or_builtin(RUN_CONFIGS), help=f"TOML configuration file, or a built-in one ({', '.join(RUN_CONFIGS.names())})")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key, e.g. link.loss=0.1")
-    parser.add_argument("--out", type=Path, help="write summary.json, metrics.csv and figures here")
+    parser.add_argument("--out", type=Path, help="write summary.json and metrics.csv here (sim: the figures too)")
 
 
 def positive_int(text: str) -> int:

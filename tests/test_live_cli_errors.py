@@ -14,9 +14,10 @@ from swarmrt.drivers.live import cli as live_cli
         (["fake-khepera", "--key-file", "KEY", "--arena", "0", "2"], "--arena: a width and a height in m, both > 0; got 0 2"),
         (["fake-khepera", "--key-file", "KEY", "--robots", "0"], "--robots: at least 1, got 0"),
         (["fake-khepera", "--key-file", "KEY", "--port", "70000"], "--port: 70000 .. 70000 are not UDP ports"),
+        (["hub", "--robots", "0"], "--robots 0: Input should be greater than or equal to 1"),
     ],
 )
-def test_a_bad_emulator_option_is_named(argv, message, tmp_path, monkeypatch, capsys):
+def test_a_bad_option_is_named(argv, message, tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(zenoh, "open", lambda *a, **k: pytest.fail("opened a session"))
     key = tmp_path / "robot.key"
     key.write_text("ab" * 32 + "\n")
@@ -24,3 +25,11 @@ def test_a_bad_emulator_option_is_named(argv, message, tmp_path, monkeypatch, ca
     assert live_cli.main([str(key) if arg == "KEY" else arg for arg in argv]) == 2
     err = capsys.readouterr().err
     assert err == f"swarmrt: error: {message}\n"
+
+
+def test_a_usage_error_of_a_live_command_is_one_line(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        live_cli.main(["robot", "--id", "x", "gossip"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "swarmrt robot: error: argument --id: invalid int value: 'x' (see swarmrt robot --help)" in err

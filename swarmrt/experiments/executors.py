@@ -98,7 +98,7 @@ class LocalExecutor:
             raise ValueError(f"workers must be >= 1, got {workers}")
         self.workers = workers or os.cpu_count() or 1
         self.restarts = restarts
-        self.description = f"{self.workers} local worker processes"
+        self.description = f"{self.workers} local worker process{'' if self.workers == 1 else 'es'}"
 
     @contextmanager
     def session(self, jobs: list[RunJob]) -> Iterator[_LocalSession]:

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any, Iterator
 
 from swarmrt.bodies import Body, BodyError
 from swarmrt.bundled import HUB_PROFILES, RUN_CONFIGS, SCRIPTS
-from swarmrt.cli_common import add_run_options, config_overrides, file_or_builtin, print_summary, run_handler, stop_on_signals
+from swarmrt.cli_common import Parser, add_run_options, config_overrides, file_or_builtin, print_summary, run_handler, stop_on_signals
 from swarmrt.config import Config, ConfigError, load_config
 from swarmrt.drivers.live import DEFAULT_ENDPOINT, DEFAULT_SWARM
 from swarmrt.recorder import Sink
@@ -442,7 +442,7 @@ def add_launch_options(launch: argparse.ArgumentParser) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """The live subcommands alone: what the launcher runs in its children, without the importing cost of the full CLI."""
-    parser = argparse.ArgumentParser(prog="swarmrt", description="swarmrt live driver")
+    parser = Parser(prog="swarmrt", description="swarmrt live driver")
     add_commands(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(argv)
     return run_handler(args.handler, args)

@@ -96,6 +96,11 @@ def load_hub_config(path: str | Path | None = None, **overrides: Any) -> HubConf
     try:
         return HubConfig.model_validate(tree)
     except ValidationError as error:
+        loc = error.errors()[0]["loc"]
+        given = overrides.get(loc[1]) if len(loc) == 2 and loc[0] == "hub" else None
+        if given is not None:  # an option of the command line: name it as typed
+            raise ConfigError(f"--{str(loc[1]).replace('_', '-')} {given}: "
+                              f"{error.errors()[0]['msg'].removeprefix('Value error, ')}") from None
         raise config_error(error, str(path or "hub config")) from None
 
 
