@@ -61,6 +61,8 @@ def test_children_report_their_exit_and_die_with_the_template(tmp_path: Path) ->
         assert quick.wait(30.0) == 0
         waiting = server.fork(["robot", "--id", "0", str(script), "--hub", f"tcp/127.0.0.1:{free_loopback_port()}"], dict(os.environ))
         assert waiting.poll() is None
+        # Every fork's command line is the template's: its name in ps says which process it is.
+        assert wait_for(lambda: Path(f"/proc/{waiting.pid}/comm").read_text().strip() == "swarmrt robot0", timeout=10)
         waiting.kill()
         assert waiting.wait(30.0) == -signal.SIGKILL
         orphan = server.fork(["robot", "--id", "1", str(script), "--hub", f"tcp/127.0.0.1:{free_loopback_port()}"], dict(os.environ))

@@ -7,6 +7,7 @@ needs and loads SCRIPT once, then forks a child per request; each child runs
 
 from __future__ import annotations
 
+import ctypes
 import gc
 import json
 import os
@@ -23,6 +24,7 @@ from swarmrt.drivers.live.process import LAUNCHER_PID_ENV
 _REAP_PERIOD = 0.05
 _END_GRACE = 2.0  # s a child gets to end after SIGTERM when the template ends
 _STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+_PR_SET_NAME = 15  # prctl option: this thread's (and a single-threaded process's) name
 
 
 def _preload(script: str, rerun: bool) -> None:
@@ -45,10 +47,21 @@ def _preload(script: str, rerun: bool) -> None:
         pass  # each robot reports it, as it would without the template
 
 
+def process_name(argv: list[str]) -> str:
+    """The name a forked process goes by in ps and top ("swarmrt robot3", "swarmrt hub"): every fork's
+    command line is the template's, so its name is what tells them apart (Linux keeps 15 bytes)."""
+    name = f"swarmrt {argv[0]}" if argv else "swarmrt"
+    if "--id" in argv[:-1]:
+        name += argv[argv.index("--id") + 1]
+    return name[:15]
+
+
 def _child(argv: list[str], env: dict[str, str], control: tuple[int, int]) -> None:
     """In the fork: become the process `argv` asks for (robot, hub, world) and never return."""
     code = 1
     try:
+        if sys.platform.startswith("linux"):
+            ctypes.CDLL(None).prctl(_PR_SET_NAME, process_name(argv).encode(), 0, 0, 0)
         os.setsid()
         devnull = os.open(os.devnull, os.O_RDWR)
         for fd in control:  # the template's pipes to the launcher; robots' stdout is thrown away, as before
