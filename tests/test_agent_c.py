@@ -158,10 +158,10 @@ def test_c_and_python_convert_speeds_to_the_same_motor_units(codec: Codec) -> No
 class Agent:
     """A running host build of the agent on a free loopback port."""
 
-    def __init__(self, build: Path, key_file: Path, *args: str) -> None:
+    def __init__(self, build: Path, key_file: Path, *args: str, env: dict[str, str] | None = None) -> None:
         self.proc = subprocess.Popen(
             [str(build / "swarmrt-agent-host"), "--key-file", str(key_file), "--port", "0", *args],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
         )
         assert self.proc.stdout
         line = self.proc.stdout.readline()
@@ -178,7 +178,7 @@ class Agent:
 class Host:
     """A host on its own loopback socket, following the host-side rules (HostSession)."""
 
-    def __init__(self, agent: Agent, key: bytes = KEY) -> None:
+    def __init__(self, agent: Agent | Emulator, key: bytes = KEY) -> None:
         self.agent = agent
         self.key = key
         self.session = p.HostSession(key)
@@ -480,6 +480,189 @@ def test_sigterm_stops_the_wheels_and_exits_0(agent: Agent, hosts: Callable[...,
     final = host.receive(DEADLINE_S, stopped)
     assert final is not None and p.Flags.WATCHDOG_TRIPPED not in final.flags
     assert agent.proc.wait(timeout=DEADLINE_S) == 0
+
+
+def wait_until_stopped(proc: subprocess.Popen) -> None:
+    """Wait for a SIGSTOP to take hold (state T in /proc), so no datagram sent after it is read before it."""
+    deadline = time.monotonic() + DEADLINE_S
+    while Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "T":
+        assert time.monotonic() < deadline, "the process did not stop"
+        time.sleep(0.001)
+
+
+class Emulator:
+    """`swarmrt fake-khepera` (one robot) on a free loopback port, as an `Agent` is used."""
+
+    def __init__(self, key_file: Path) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "swarmrt.drivers.live.cli", "fake-khepera", "--port", "0", "--key-file", str(key_file)],
+            stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)},
+        )
+        assert self.proc.stdout
+        event = json.loads(self.proc.stdout.readline())
+        assert event["event"] == "listening", event
+        self.address = ("127.0.0.1", int(event["port"]))
+
+    def stop(self) -> None:
+        self.proc.kill()
+        self.proc.wait(timeout=5)
+
+
+@pytest.mark.parametrize("robot", ["agent", "emulator"])
+def test_a_stall_longer_than_the_watchdog_stops_the_wheels_despite_queued_commands(
+    build: Path, key_file: Path, robot: str
+) -> None:
+    """The robot's process is stopped (SIGSTOP) for 1.5 s while its host keeps commanding at 50 Hz.
+
+    When it runs again, the commands queued during the stall are stale: the watchdog judges
+    by the last command accepted before the stall, so the first telemetry after it shows the
+    wheels stopped and a trip counted, and every queued command is refused as one of the
+    old session's (none is accepted, none drives the wheels). The C agent and the emulator alike.
+    """
+    target = Agent(build, key_file) if robot == "agent" else Emulator(key_file)
+    host = Host(target)
+    try:
+        stall_and_check(target, host)
+    finally:
+        host.close()
+        target.stop()
+
+
+def stall_and_check(target: Agent | Emulator, host: Host) -> None:
+    host.connect()
+    before = host.drive_until(100.0, 100.0, moving)
+    accepted_before = host.connect().counters.accepted  # the HELLO reply comes after every command sent
+    target.proc.send_signal(signal.SIGSTOP)
+    stale = 0
+    try:
+        wait_until_stopped(target.proc)
+        stall_end = time.monotonic() + 1.5
+        while time.monotonic() < stall_end:
+            host.command(100.0, 100.0)
+            stale += 1
+            time.sleep(TELEMETRY_PERIOD_S)
+    finally:
+        target.proc.send_signal(signal.SIGCONT)
+    first = host.receive(DEADLINE_S, lambda t: t.clock_ms > before.clock_ms + 1000)  # sent after the stall
+    assert first is not None, "no telemetry after the stall"
+    assert stopped(first) and p.Flags.WATCHDOG_TRIPPED in first.flags and p.Flags.OWNED not in first.flags, first
+    assert first.counters.watchdog_trips == before.counters.watchdog_trips + 1
+    reply = host.connect()  # answered after every queued command was read
+    assert stopped(reply) and p.Flags.WATCHDOG_TRIPPED in reply.flags
+    assert reply.counters.accepted == accepted_before
+    assert reply.counters.wrong_session - before.counters.wrong_session == stale
+    assert target.proc.poll() is None
+
+
+SHIM = textwrap.dedent(
+    r"""
+    /* LD_PRELOAD shim for the agent's fatal-error tests. SHIM_FAIL=nonce: every /dev/urandom
+     * open after the first (the start-up nonce) fails; SHIM_FAIL=ppoll: ppoll fails. */
+    #define _GNU_SOURCE
+    #include <dlfcn.h>
+    #include <errno.h>
+    #include <fcntl.h>
+    #include <poll.h>
+    #include <signal.h>
+    #include <stdarg.h>
+    #include <stdlib.h>
+    #include <string.h>
+    #include <sys/types.h>
+
+    static int failing(const char *what) { const char *f = getenv("SHIM_FAIL"); return f && strcmp(f, what) == 0; }
+
+    int open(const char *path, int flags, ...)
+    {
+        static int urandom_opens;
+        mode_t mode = 0;
+        if (flags & O_CREAT) { va_list ap; va_start(ap, flags); mode = (mode_t)va_arg(ap, int); va_end(ap); }
+        if (failing("nonce") && strcmp(path, "/dev/urandom") == 0 && ++urandom_opens > 1) { errno = EIO; return -1; }
+        int (*real)(const char *, int, ...) = (int (*)(const char *, int, ...))dlsym(RTLD_NEXT, "open");
+        return real(path, flags, mode);
+    }
+
+    int ppoll(struct pollfd *fds, nfds_t n, const struct timespec *timeout, const sigset_t *mask)
+    {
+        if (failing("ppoll")) { errno = ENOMEM; return -1; }
+        int (*real)(struct pollfd *, nfds_t, const struct timespec *, const sigset_t *) =
+            (int (*)(struct pollfd *, nfds_t, const struct timespec *, const sigset_t *))dlsym(RTLD_NEXT, "ppoll");
+        return real(fds, n, timeout, mask);
+    }
+    """
+)
+
+
+@pytest.fixture(scope="module")
+def shim(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("shim")
+    (folder / "shim.c").write_text(SHIM)
+    subprocess.run(["gcc", "-shared", "-fPIC", "-o", str(folder / "shim.so"), str(folder / "shim.c"), "-ldl"],
+                   check=True, capture_output=True, text=True)
+    return folder / "shim.so"
+
+
+def test_a_failed_session_nonce_is_reported_as_such_and_stops_the_wheels(
+    build: Path, key_file: Path, shim: Path
+) -> None:
+    """The watchdog trips, the new session nonce cannot be drawn: the agent says so (not "robot I/O
+    error"), leaves the wheels stopped and exits 1."""
+    running = Agent(build, key_file, env={**os.environ, "LD_PRELOAD": str(shim), "SHIM_FAIL": "nonce"})
+    host = Host(running)
+    try:
+        host.connect()
+        host.drive_until(100.0, 100.0, moving)
+        final = host.receive(DEADLINE_S, stopped)
+        assert final is not None and p.Flags.IO_ERROR not in final.flags
+        assert running.proc.wait(timeout=DEADLINE_S) == 1
+        assert running.proc.stderr
+        stderr = running.proc.stderr.read()
+        assert "no new session nonce from /dev/urandom" in stderr and "robot I/O" not in stderr, stderr
+    finally:
+        host.close()
+        running.stop()
+
+
+def test_a_failed_ppoll_is_reported_as_such(build: Path, key_file: Path, shim: Path) -> None:
+    running = Agent(build, key_file, env={**os.environ, "LD_PRELOAD": str(shim), "SHIM_FAIL": "ppoll"})
+    try:
+        assert running.proc.wait(timeout=DEADLINE_S) == 1
+        assert running.proc.stderr
+        stderr = running.proc.stderr.read()
+        assert "ppoll failed: Cannot allocate memory" in stderr and "robot I/O" not in stderr, stderr
+    finally:
+        running.stop()
+
+
+@pytest.mark.parametrize("where", ["port", "bind"])
+def test_an_address_the_agent_cannot_listen_on_exits_2_naming_the_option(
+    build: Path, key_file: Path, where: str
+) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        args = ["--port", str(taken.getsockname()[1])] if where == "port" else ["--bind", "192.0.2.1"]  # TEST-NET-1
+        result = subprocess.run([str(build / "swarmrt-agent-host"), "--key-file", str(key_file), *args],
+                                capture_output=True, text=True, timeout=10)
+    assert result.returncode == 2, result.stderr
+    expected = "Address already in use" if where == "port" else "Cannot assign requested address"
+    assert f"--bind {'127.0.0.1' if where == 'port' else '192.0.2.1'} --port" in result.stderr
+    assert expected in result.stderr and result.stderr.count("\n") == 1, result.stderr
+
+
+@pytest.mark.parametrize("mode", [0o600, 0o400, 0o700, 0o640, 0o604, 0o620, 0o602, 0o610, 0o601, 0o644])
+def test_the_agent_and_the_python_loader_refuse_the_same_key_file_modes(build: Path, tmp_path: Path, mode: int) -> None:
+    key = tmp_path / "robot.key"
+    key.write_text(KEY.hex())
+    key.chmod(mode)
+    if mode & 0o077:  # group or others may access it
+        result = subprocess.run([str(build / "swarmrt-agent-host"), "--key-file", str(key), "--port", "0"],
+                                capture_output=True, text=True, timeout=10)
+        assert result.returncode == 2 and f"chmod 600 {key}" in result.stderr
+        with pytest.raises(ValueError, match=f"^{re.escape(str(key))}: .*chmod 600 {re.escape(str(key))}$"):
+            p.load_key(key)
+    else:
+        running = Agent(build, key)  # starts: it printed where it listens
+        running.stop()
+        assert p.load_key(key) == KEY
 
 
 @pytest.mark.parametrize(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import asdict
 from pathlib import Path
 
@@ -97,11 +98,35 @@ def test_any_flipped_bit_or_cut_of_a_valid_datagram_is_refused(example: dict, da
 def test_key_files(tmp_path: Path) -> None:
     key_file = tmp_path / "robot.key"
     key_file.write_text(KEY.hex().upper() + "\n")
+    key_file.chmod(0o600)
     assert p.load_key(key_file) == KEY
     key_file.write_text(KEY.hex()[:-1])
     with pytest.raises(ValueError, match="robot.key"):
         p.load_key(key_file)
     assert len(p.new_key()) == p.KEY_LEN
+
+
+@pytest.mark.parametrize("mode", [0o644, 0o640, 0o604, 0o660, 0o620, 0o602, 0o610, 0o601])
+def test_a_key_file_group_or_others_may_access_is_refused_as_the_agent_refuses_it(tmp_path: Path, mode: int) -> None:
+    key_file = tmp_path / "robot.key"
+    key_file.write_text(KEY.hex() + "\n")
+    key_file.chmod(mode)
+    with pytest.raises(ValueError) as refused:
+        p.load_key(key_file)
+    assert str(refused.value) == f"{key_file}: group or others may access it (mode {mode:04o}); run chmod 600 {key_file}"
+    key_file.chmod(0o600)
+    assert p.load_key(key_file) == KEY
+
+
+def test_a_key_path_that_is_not_a_regular_file_is_refused(tmp_path: Path) -> None:
+    fifo = tmp_path / "robot.key"
+    os.mkfifo(fifo, 0o600)
+    with pytest.raises(ValueError, match=f"^{fifo}: not a regular file$"):  # refused, not waited on
+        p.load_key(fifo)
+    with pytest.raises(ValueError, match="not a regular file"):
+        p.load_key(tmp_path)
+    with pytest.raises(OSError):
+        p.load_key(tmp_path / "missing.key")
 
 
 # --- session rules ---------------------------------------------------------------------------

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import random
+import re
 import socket
 import threading
 import time
@@ -163,8 +164,13 @@ def test_bad_body_options_name_the_robot(key_file, tmp_path):
     with pytest.raises(BodyError, match="robot 3: khepera:127.0.0.1:x"):
         make_body(BodySpec("khepera", "127.0.0.1:x"), 3, key_file=key_file)
     (tmp_path / "short.key").write_text("00ff")
-    with pytest.raises(BodyError, match="short.key"):
+    (tmp_path / "short.key").chmod(0o600)
+    with pytest.raises(BodyError, match="short.key: a key is 64 hex digits"):
         make_body(BodySpec("khepera", "127.0.0.1"), 3, key_file=tmp_path / "short.key")
+    key_file.chmod(0o644)
+    refusal = f"robot 3: khepera:127.0.0.1: {key_file}: group or others may access it (mode 0644); run chmod 600 {key_file}"
+    with pytest.raises(BodyError, match=f"^{re.escape(refusal)}$"):
+        make_body(BodySpec("khepera", "127.0.0.1"), 3, key_file=key_file)
 
 
 def test_start_fails_naming_robot_and_address_when_nothing_answers(key_file):
@@ -191,6 +197,20 @@ def test_start_with_another_key_says_so(tmp_path, key_file):
     finally:
         stop.set()
         thread.join(5)
+        fleet.close()
+
+
+def test_the_emulators_corrupt_fault_flips_exactly_one_bit():
+    """--corrupt P: a corrupted datagram differs from the sent one in one bit (as documented)."""
+    fleet = FakeKheperas([0], [0], KEY, faults=LinkFaults(corrupt=1.0, seed=5))
+    try:
+        sent = p.encode_telemetry(p.Telemetry(1, 2, 3, 4, 5, p.Flags(0), p.Sensors(), p.Counters()), KEY)
+        for _ in range(200):
+            arrived: list[bytes] = []
+            fleet._through_link(sent, lambda data, at: arrived.append(data), 0.0)
+            assert len(arrived) == 1 and len(arrived[0]) == len(sent)
+            assert sum(bin(a ^ b).count("1") for a, b in zip(arrived[0], sent)) == 1
+    finally:
         fleet.close()
 
 

@@ -222,6 +222,14 @@ def test_a_terminated_robot_process_stops_its_robot_before_it_exits(key_file):
         truth.close()
 
 
+def test_fake_khepera_refuses_a_key_file_others_may_read_as_the_agent_does(key_file):
+    key_file.chmod(0o644)
+    result = subprocess.run(LIVE_CLI + ["fake-khepera", "--port", "0", "--key-file", str(key_file)],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert f"{key_file}: group or others may access it (mode 0644); run chmod 600 {key_file}" in result.stderr
+
+
 def test_the_bridge_drives_the_c_agent_host_build(key_file, build):
     agent = subprocess.Popen([str(build / "swarmrt-agent-host"), "--key-file", str(key_file), "--port", "0"],
                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)

@@ -22,6 +22,7 @@
 
 #define MAX_VALUES 64
 
+/* Hex text into out[0:*len] (at most `cap` bytes); false if it is not even-length hex that fits. */
 static bool parse_hex(const char *text, uint8_t *out, size_t cap, size_t *len)
 {
     size_t n = strlen(text);
@@ -37,6 +38,7 @@ static bool parse_hex(const char *text, uint8_t *out, size_t cap, size_t *len)
     return true;
 }
 
+/* Print data as one line of hex. */
 static void print_hex(const uint8_t *data, size_t len)
 {
     for (size_t i = 0; i < len; i++)
@@ -44,6 +46,7 @@ static void print_hex(const uint8_t *data, size_t len)
     printf("\n");
 }
 
+/* Print `"name": [v...]` as a JSON member, with a separator unless `last`. */
 static void print_ints(const char *name, const long long *v, int n, bool last)
 {
     printf("\"%s\": [", name);
@@ -52,6 +55,7 @@ static void print_ints(const char *name, const long long *v, int n, bool last)
     printf("]%s", last ? "" : ", ");
 }
 
+/* Print a telemetry's fields as one JSON line ({"fields": ...}). */
 static void print_telemetry(const struct k4_telemetry *t)
 {
     const struct k4_sensors *s = &t->sensors;
@@ -85,6 +89,7 @@ static void print_telemetry(const struct k4_telemetry *t)
     printf("}}}\n");
 }
 
+/* Decode a datagram of `type` and print its fields, or {"reject": reason}. */
 static void decode(const char *type, const struct k4_key *key, const uint8_t *data, size_t len)
 {
     enum k4_counter reason = K4_MALFORMED;
@@ -172,6 +177,7 @@ static bool encode(const char *type, const struct k4_key *key, const long long *
     return true;
 }
 
+/* Nanoseconds since t0 on CLOCK_MONOTONIC. */
 static double ns_since(const struct timespec *t0)
 {
     struct timespec t1;
@@ -209,8 +215,9 @@ static void bench(long n)
            ns[0], ns[1], ns[2], ok);
 }
 
-static struct k4_session session;
+static struct k4_session session; /* the one session the session-* requests work on */
 
+/* Print the session's state as a JSON member ("state": {...}), without a newline. */
 static void print_state(void)
 {
     printf("\"state\": {\"session\": %llu, \"owner\": %llu, \"peer\": %llu, \"ack_seq\": %lu, "

@@ -8,6 +8,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+/* The value of hex digit `c` (either case), or -1 if it is not one. */
 static int hex_value(char c)
 {
     if (c >= '0' && c <= '9')

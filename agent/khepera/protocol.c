@@ -3,41 +3,51 @@
 
 static const uint8_t MAGIC[2] = {0x4B, 0x34}; /* "K4" */
 
-/* Little-endian writer and reader over a fixed buffer; offsets follow PROTOCOL.md's tables. */
+/* Little-endian writer and reader over a fixed buffer; offsets follow PROTOCOL.md's tables.
+ * Each put_uN appends v at *at, each get_uN reads the value at *at; both advance *at. */
+
+/* Append one byte. */
 static void put_u8(uint8_t *buf, size_t *at, uint8_t v) { buf[(*at)++] = v; }
 
+/* Append v, low byte first. */
 static void put_u16(uint8_t *buf, size_t *at, uint16_t v)
 {
     put_u8(buf, at, (uint8_t)v);
     put_u8(buf, at, (uint8_t)(v >> 8));
 }
 
+/* Append v, low half first. */
 static void put_u32(uint8_t *buf, size_t *at, uint32_t v)
 {
     put_u16(buf, at, (uint16_t)v);
     put_u16(buf, at, (uint16_t)(v >> 16));
 }
 
+/* Append v, low half first. */
 static void put_u64(uint8_t *buf, size_t *at, uint64_t v)
 {
     put_u32(buf, at, (uint32_t)v);
     put_u32(buf, at, (uint32_t)(v >> 32));
 }
 
+/* Read one byte. */
 static uint8_t get_u8(const uint8_t *buf, size_t *at) { return buf[(*at)++]; }
 
+/* Read a little-endian u16. */
 static uint16_t get_u16(const uint8_t *buf, size_t *at)
 {
     uint16_t lo = get_u8(buf, at);
     return (uint16_t)(lo | (uint16_t)get_u8(buf, at) << 8);
 }
 
+/* Read a little-endian u32. */
 static uint32_t get_u32(const uint8_t *buf, size_t *at)
 {
     uint32_t lo = get_u16(buf, at);
     return lo | (uint32_t)get_u16(buf, at) << 16;
 }
 
+/* Read a little-endian u64. */
 static uint64_t get_u64(const uint8_t *buf, size_t *at)
 {
     uint64_t lo = get_u32(buf, at);
@@ -45,13 +55,17 @@ static uint64_t get_u64(const uint8_t *buf, size_t *at)
 }
 
 /* Two's complement conversions without implementation-defined casts. */
+
+/* The i16 whose bits are v. */
 static int16_t as_i16(uint16_t v) { return v < 0x8000u ? (int16_t)v : (int16_t)(-(int32_t)(0x10000u - v)); }
 
+/* The i32 whose bits are v. */
 static int32_t as_i32(uint32_t v)
 {
     return v < 0x80000000u ? (int32_t)v : (int32_t)(-(int64_t)(0x100000000ull - v));
 }
 
+/* Append the 4-byte header: magic "K4", version, type. */
 static void put_header(uint8_t *buf, size_t *at, enum k4_type type)
 {
     put_u8(buf, at, MAGIC[0]);

@@ -2,8 +2,9 @@
  *
  * Two implementations: robot_io_kh4.c calls libkhepera on the Khepera IV (`make robot`),
  * robot_io_sim.c moves a simulated differential-drive robot for the host build
- * (`make host`). Every function returns false when the hardware call failed; the agent
- * then stops the wheels and exits. Speeds are libkhepera speed units (0.6781 mm/s). */
+ * (`make host`). Every function but robot_io_close (which returns nothing) returns false
+ * when the hardware call failed; the agent then stops the wheels and exits. Speeds are
+ * libkhepera speed units (0.6781 mm/s). */
 #ifndef K4_ROBOT_IO_H
 #define K4_ROBOT_IO_H
 

@@ -21,6 +21,7 @@
 static knet_dev_t *dspic;
 static bool driving; /* the motor controller is in speed-profile mode */
 
+/* The little-endian u16 at b (libkhepera's reply buffers). */
 static uint16_t le16(const unsigned char *b) { return (uint16_t)(b[0] | b[1] << 8); }
 
 bool robot_io_open(void)

@@ -31,11 +31,13 @@ static struct {
     struct timespec last;
 } sim;
 
+/* Seconds from `then` to `now`. */
 static double seconds_since(const struct timespec *then, const struct timespec *now)
 {
     return (double)(now->tv_sec - then->tv_sec) + (double)(now->tv_nsec - then->tv_nsec) * 1e-9;
 }
 
+/* v limited to [lo, hi]. */
 static double clamp(double v, double lo, double hi) { return v < lo ? lo : v > hi ? hi : v; }
 
 /* Move the robot with its current wheel speeds up to now. */

@@ -23,6 +23,7 @@ bool k4_session_init(struct k4_session *s, uint32_t watchdog_ms)
     return draw_nonce(&s->session);
 }
 
+/* Count a refusal under `reason` and say so. */
 static enum k4_event reject(struct k4_session *s, enum k4_counter reason)
 {
     s->counters[reason]++;

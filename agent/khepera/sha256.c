@@ -14,8 +14,10 @@ static const uint32_t ROUND_CONSTANTS[64] = {
     0x748f82ee, 0x78a5636f, 0x84c87814, 0x8cc70208, 0x90befffa, 0xa4506ceb, 0xbef9a3f7, 0xc67178f2,
 };
 
+/* Rotate x right by n bits (0 < n < 32). */
 static uint32_t rotr(uint32_t x, unsigned n) { return (x >> n) | (x << (32 - n)); }
 
+/* Fold one 64-byte block into the state (FIPS 180-4, 6.2.2). */
 static void compress(uint32_t state[8], const uint8_t block[K4_SHA256_BLOCK])
 {
     uint32_t w[64];

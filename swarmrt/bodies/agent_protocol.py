@@ -15,7 +15,9 @@ from __future__ import annotations
 import enum
 import hashlib
 import hmac
+import os
 import secrets
+import stat
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -319,9 +321,28 @@ def parse_key(text: str) -> bytes:
 
 
 def load_key(path: str | Path) -> bytes:
-    """The key in a key file (raises ValueError naming the file if it is not a key)."""
+    """The key in a key file, refused as the agent refuses it (agent/khepera/keyfile.c).
+
+    Raises ValueError naming the file if it is not a regular file, if group or others may
+    access it (the fix is `chmod 600 FILE`), or if it is not a key; OSError if it cannot be
+    opened.
+    """
+    # O_NONBLOCK: a FIFO is refused below instead of blocking the open; fstat of the open
+    # file, so the file checked is the file read.
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
     try:
-        return parse_key(Path(path).read_text(encoding="ascii"))
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            raise ValueError(f"{path}: not a regular file")
+        if mode & 0o077:
+            access = f"mode {stat.S_IMODE(mode):04o}"
+            raise ValueError(f"{path}: group or others may access it ({access}); run chmod 600 {path}")
+        with os.fdopen(fd, "rb", closefd=False) as file:
+            data = file.read()
+    finally:
+        os.close(fd)
+    try:
+        return parse_key(data.decode("ascii"))
     except (ValueError, UnicodeDecodeError) as error:
         raise ValueError(f"{path}: {error}") from None
 

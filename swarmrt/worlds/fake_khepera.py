@@ -18,7 +18,7 @@ dynamics are the pymunk world's job, and a wheel command holds exactly between
 datagrams, so the robot's path does not depend on how the emulator slices time.
 
 Link faults (seeded): each datagram, in either direction, is dropped with
-probability `drop`, has one byte flipped with probability `corrupt`, and is held
+probability `drop`, has one bit flipped with probability `corrupt`, and is held
 `delay` seconds. The true poses can be streamed as blabbermouth pose datagrams
 (`pose_stream`, frame = emulator clock in ms) to `truth_to`, for motion-capture
 relays and tests.
@@ -62,7 +62,7 @@ class LinkFaults:
     """What the emulated radio does to each datagram; `seed` makes it repeatable."""
 
     drop: float = 0.0  # probability
-    corrupt: float = 0.0  # probability of one flipped byte
+    corrupt: float = 0.0  # probability of one flipped bit
     delay: float = 0.0  # s
     seed: int = 0
 
@@ -136,7 +136,7 @@ class FakeKheperas:
         self.ports = [robot.sock.getsockname()[1] for robot in self._robots]
         self._by_socket = {robot.sock.fileno(): robot for robot in self._robots}
         self._truth = PoseSender(truth_to) if truth_to is not None else None
-        self._queue: list[tuple[float, int, Callable[[], None]]] = []  # delayed datagrams (due, n, deliver)
+        self._queue: list[tuple[float, int, Callable[[float], None]]] = []  # delayed datagrams (due, n, deliver(at))
         self._queued = 0
         self._t0 = time.monotonic()
         self._last = self._t0
@@ -154,12 +154,12 @@ class FakeKheperas:
             self._advance(now)
             self._expire(now)
             while self._queue and self._queue[0][0] <= now:
-                heapq.heappop(self._queue)[2]()
+                heapq.heappop(self._queue)[2](now)
             if now >= next_telemetry:
                 for robot in self._robots:
                     if robot.peer is not None:
                         telemetry = robot.session.telemetry(self._clock_ms(now), self._sensors(robot), extra=self._idle(robot))
-                        self._send(robot, telemetry, robot.peer)
+                        self._send(robot, telemetry, robot.peer, now)
                 next_telemetry = max(next_telemetry + self.period, now)
             if self._truth is not None and now >= next_truth:
                 self._send_truth(now)
@@ -257,6 +257,13 @@ class FakeKheperas:
     # --- datagrams ---------------------------------------------------------------------
 
     def _receive(self, robot: _Robot) -> None:
+        """Read every datagram waiting, each judged at the time it was read, after the watchdog.
+
+        As the agent does: after a stall of this process longer than the watchdog, the
+        commands queued meanwhile are stale. The watchdog trips first (a new session), so
+        they are refused as wrong_session instead of driving the wheels. The clock is read
+        after the datagram, so one read after a stall is always judged after it.
+        """
         while True:
             try:
                 data, address = robot.sock.recvfrom(2048)
@@ -264,10 +271,13 @@ class FakeKheperas:
                 return
             except OSError:  # ICMP from a host that went away
                 continue
-            self._through_link(data, lambda data, address=address: self._handle(robot, data, address))
+            now = time.monotonic()
+            self._advance(now)
+            self._expire(now)
+            self._through_link(data, lambda data, at, address=address: self._handle(robot, data, address, at), now)
 
-    def _handle(self, robot: _Robot, data: bytes, address: tuple[str, int]) -> None:
-        now = time.monotonic()
+    def _handle(self, robot: _Robot, data: bytes, address: tuple[str, int], now: float) -> None:
+        """One datagram arriving (after the link) at `now`."""
         self._advance(now)
         event = robot.session.handle(data, now)
         if isinstance(event, proto.Accepted):
@@ -280,22 +290,23 @@ class FakeKheperas:
         elif isinstance(event, proto.HelloReply):
             reply = robot.session.telemetry(self._clock_ms(now), self._sensors(robot), hello=event.hello,
                                             extra=self._idle(robot))
-            self._send(robot, reply, address)
+            self._send(robot, reply, address, now)
 
     def _idle(self, robot: _Robot) -> proto.Flags:
         return proto.Flags.MOTORS_IDLE if robot.units == (0, 0) and not robot.session.owner else proto.Flags(0)
 
-    def _send(self, robot: _Robot, telemetry: proto.Telemetry, address: tuple[str, int]) -> None:
-        def transmit(data: bytes) -> None:
+    def _send(self, robot: _Robot, telemetry: proto.Telemetry, address: tuple[str, int], now: float) -> None:
+        def transmit(data: bytes, at: float) -> None:
             try:
                 robot.sock.sendto(data, address)
             except OSError:  # the host's port is gone; UDP does not care
                 pass
 
-        self._through_link(proto.encode_telemetry(telemetry, self.key), transmit)
+        self._through_link(proto.encode_telemetry(telemetry, self.key), transmit, now)
 
-    def _through_link(self, data: bytes, deliver: Callable[[bytes], None]) -> None:
-        """Apply the faults to one datagram; `deliver` gets the (maybe corrupted) bytes when they arrive."""
+    def _through_link(self, data: bytes, deliver: Callable[[bytes, float], None], now: float) -> None:
+        """Apply the faults to one datagram sent at `now`; `deliver(data, at)` gets the (maybe
+        corrupted) bytes and the time they arrive: `now`, or when the loop finds the delay over."""
         faults = self.faults
         if faults.drop and self._rng.random() < faults.drop:
             return
@@ -304,9 +315,9 @@ class FakeKheperas:
             data = data[:at] + bytes([data[at] ^ (1 << self._rng.randrange(8))]) + data[at + 1:]
         if faults.delay:
             self._queued += 1
-            heapq.heappush(self._queue, (time.monotonic() + faults.delay, self._queued, lambda: deliver(data)))
+            heapq.heappush(self._queue, (now + faults.delay, self._queued, lambda at: deliver(data, at)))
         else:
-            deliver(data)
+            deliver(data, now)
 
     def _send_truth(self, now: float) -> None:
         assert self._truth is not None
