@@ -412,7 +412,7 @@ def add_commands(commands: argparse._SubParsersAction) -> None:
     fake.add_argument("--watchdog-ms", type=float, default=300.0, help="stop the wheels after this long without a command (default 300)")
     fake.add_argument("--telemetry-hz", type=float, default=50.0, help="telemetry rate (default 50)")
     fake.add_argument("--drop", type=float, default=0.0, help="probability of dropping each datagram, either way")
-    fake.add_argument("--corrupt", type=float, default=0.0, help="probability of flipping one byte of each datagram")
+    fake.add_argument("--corrupt", type=float, default=0.0, help="probability of flipping one bit of each datagram")
     fake.add_argument("--delay-ms", type=float, default=0.0, help="hold each datagram this long")
     fake.add_argument("--seed", type=int, default=0, help="seed of the link faults")
     fake.add_argument("--spacing", type=float, default=0.5, help="start poses: robot i at (spacing (i+1), spacing), facing +x")
