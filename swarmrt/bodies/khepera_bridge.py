@@ -68,7 +68,7 @@ from pathlib import Path
 import numpy as np
 
 from swarmrt.bodies import agent_protocol as proto
-from swarmrt.bodies.base import BodyError
+from swarmrt.bodies.base import LINK_COUNTERS, BodyError
 from swarmrt.bodies.diffdrive import DiffDrive, motor_units
 from swarmrt.bodies.khepera import ENCODER_PULSE, IR_RANGE, SPEED_UNIT, WHEEL_DISTANCE, dead_reckon
 from swarmrt.commands import Command, Sensors, Velocity
@@ -88,7 +88,7 @@ IR_FULL_SCALE = 1023
 # ARGoS's Khepera IV fit r = A / (d + B) for d >= SATURATION (r = 1 below); see the module docstring.
 IR_FIT = {"a": 0.0100527, "b": 0.000163144, "saturation": 0.009889556}
 US_NEAR = 0.25  # m, the ultrasound's shortest distance
-LINK = "link_"  # prefix of the bridge's counters in the robot's report
+LINK = LINK_COUNTERS  # prefix of the bridge's counters in the robot's report (bodies.base)
 
 
 def ir_distance(raw: int) -> float:
