@@ -45,6 +45,12 @@ class RunConfig(_Section):
         le=1000,
         description="ppm: each robot's clock runs fast or slow by a seeded draw uniform in [-drift, drift] ppm",
     )
+    step_time_limit: float = Field(
+        5.0,
+        gt=0,
+        description="wall-clock s one robot's step (its listeners, conflict rules and script hooks) may take; past it "
+        "the robot fails as if its script had raised, so a script that never returns stops its robot, not the run",
+    )
 
 
 class VariableDelay(_Section):

@@ -109,10 +109,11 @@ class LockstepSim:
         elif self.workers > 1:
             self._robot_workers = RobotWorkers(self.script, split_by_x(poses[:, 0], self.workers), len(self.ids),
                                                params=config.params, packet_bytes=config.link.packet_bytes, seed=seed,
-                                               decode=self.decode)
+                                               decode=self.decode, step_time_limit=config.run.step_time_limit)
         else:
             self.runtimes = [
-                RobotRuntime(i, self.script, params=config.params, packet_bytes=config.link.packet_bytes, seed=seed)
+                RobotRuntime(i, self.script, params=config.params, packet_bytes=config.link.packet_bytes, seed=seed,
+                             step_time_limit=config.run.step_time_limit)
                 for i in self.ids
             ]
         self.step_index = 0

@@ -92,7 +92,7 @@ class RobotWorkers:
     """
 
     def __init__(self, script: Script, groups: list[list[int]], robots: int, *, params: dict[str, Any],
-                 packet_bytes: int, seed: int, decode: bool) -> None:
+                 packet_bytes: int, seed: int, decode: bool, step_time_limit: float | None = None) -> None:
         self.robots = robots
         self.groups = groups
         self.worker_of = np.empty(robots, dtype=np.int64)
@@ -117,7 +117,7 @@ class RobotWorkers:
             os.close(prints)
         code = marshal.dumps(script.code)
         for w, group in enumerate(groups):
-            self._send(w, ("load", str(script.path), code, group, robots, params, packet_bytes, seed, decode))
+            self._send(w, ("load", str(script.path), code, group, robots, params, packet_bytes, seed, decode, step_time_limit))
         self._replies()  # group 0 loads while the workers do
         self._bytes: dict[int, bytes] = {}  # packets with deliveries still to come
         self._left: dict[int, int] = {}  # and how many
@@ -332,9 +332,10 @@ class _Worker:
     """The worker's side: its group's runtimes and the packets they may still hear."""
 
     def __init__(self, path: str, code: bytes, group: list[int], robots: int, params: dict[str, Any],
-                 packet_bytes: int, seed: int, decode: bool) -> None:
+                 packet_bytes: int, seed: int, decode: bool, step_time_limit: float | None) -> None:
         script = Script(Path(path), marshal.loads(code))
-        self.runtimes = {i: RobotRuntime(i, script, params=params, packet_bytes=packet_bytes, seed=seed) for i in group}
+        self.runtimes = {i: RobotRuntime(i, script, params=params, packet_bytes=packet_bytes, seed=seed,
+                                         step_time_limit=step_time_limit) for i in group}
         self.robots = robots
         self.decode = decode
         self.packets: dict[int, Packet | bytes] = {}

@@ -33,6 +33,7 @@ from swarmrt.runtime.messages import (
 from swarmrt.runtime.neighbors import Neighbor, Neighbors
 from swarmrt.runtime.outbox import MessageTooLarge, Outbox
 from swarmrt.runtime.script import Script
+from swarmrt.runtime.step_limit import StepLimit
 from swarmrt.runtime.stigmergy import VirtualStigmergy
 from swarmrt.runtime.swarms import Swarm, Swarms
 from swarmrt.seeding import generator
@@ -62,10 +63,12 @@ class RobotRuntime:
         params: dict[str, Any] | None = None,
         packet_bytes: int = 1024,
         seed: int = 0,
+        step_time_limit: float | None = None,
     ) -> None:
         self.id = robot_id
         self.script = script
-        self.params = dict(params or {})
+        self.params = _own_tables(dict(params or {}))  # nested tables too: robots share no memory
+        self._limit = StepLimit(step_time_limit)
         self.seed = seed
         self.packet_bytes = packet_bytes
         self.module = script.instantiate(robot_id)
@@ -98,18 +101,20 @@ class RobotRuntime:
         if self.failure is not None:
             return None, STOP
         try:
-            self._process(inbox)
-            self.sensors = sensors
-            if not self._started:
-                self._started = True
-                self._call("init")
-            self._call("step")
-        except Exception:
+            with self._limit:
+                self._process(inbox)
+                self.sensors = sensors
+                if not self._started:
+                    self._started = True
+                    self._call("init")
+                self._call("step")
+                # Inside: what the script made (a swarm id, a key) goes out here and may fail its robot.
+                self.swarms.tick()
+                for stigmergy in self.stigmergies.values():
+                    stigmergy.forget_old_queries(self.step_count)
+        except (Exception, SystemExit):  # a script's sys.exit() ends its robot, not the run
             self._fail()
             return None, STOP
-        self.swarms.tick()
-        for stigmergy in self.stigmergies.values():
-            stigmergy.forget_old_queries(self.step_count)
         packet = self.outbox.pack(self.id, self._seq, now)
         self.sent = self.outbox.sent
         self._seq += 1
@@ -123,16 +128,18 @@ class RobotRuntime:
         self._clear()
         self._started = True
         try:
-            self._call("reset")
-        except Exception:
+            with self._limit:
+                self._call("reset")
+        except (Exception, SystemExit):
             self._fail()
 
     def close(self) -> None:
         """End of run: the script's destroy(robot), if any, unless the robot has failed."""
         if self.failure is None:
             try:
-                self._call("destroy")
-            except Exception:
+                with self._limit:
+                    self._call("destroy")
+            except (Exception, SystemExit):
                 self._fail()
 
     def take_logs(self) -> list[tuple[str, Any]]:
@@ -253,6 +260,16 @@ class RobotRuntime:
                 self.neighbors.deliver(message, sender)
             else:
                 self.swarms.receive(message, sender)
+
+
+def _own_tables(value: Any) -> Any:
+    """`value` with every dict and list in it copied, so that a robot's `params` are its own; other
+    objects (a config's numbers and strings, a test's callables) are shared as they are."""
+    if isinstance(value, dict):
+        return {key: _own_tables(item) for key, item in value.items()}
+    if isinstance(value, list):
+        return [_own_tables(item) for item in value]
+    return value
 
 
 def _finite(name: str, value: float) -> float:

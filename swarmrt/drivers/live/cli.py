@@ -348,7 +348,7 @@ def overload_note(summary: dict[str, Any], config: Config, speedups_built: bool 
         said.append(f"the hub released {late} deliveries over 10 ms late")
     if not said:
         return None
-    text = (f"{' and '.join(said)}: this machine ran short of CPU for {config.run.robots} robots at "
+    text = (f"{' and '.join(said)}: this machine ran short of CPU (or a script's step ran long) for {config.run.robots} robots at "
             f"{config.run.rate:g} Hz, and their timing and radio were not the configured ones. Fewer robots or a lower run.rate help")
     if config.run.clock_phase == "aligned":
         text += '; so does run.clock_phase = "random" (robots that do not all wake at once, as real ones)'

@@ -130,7 +130,8 @@ class RobotProcess:
         self.config = config
         self.keys = keys
         self.clocks = RobotClocks(config)
-        self.runtime = RobotRuntime(robot_id, script, params=config.params, packet_bytes=config.link.packet_bytes, seed=config.run.seed)
+        self.runtime = RobotRuntime(robot_id, script, params=config.params, packet_bytes=config.link.packet_bytes, seed=config.run.seed,
+                                    step_time_limit=config.run.step_time_limit)
         self.counters: Counter[str] = Counter(steps=0, deadline_misses=0, slots_skipped=0, rx_malformed=0, pose_malformed=0,
                                               deliveries_lost=0)
         self._rx_accounted = 0  # deliveries the hub sent this robot that it has received or counted as lost

@@ -1,0 +1,77 @@
+"""A script that never returns, exits or leaves bad state behind stops its own robot; the run goes on."""
+
+from __future__ import annotations
+
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from swarmrt.config import validate
+from swarmrt.drivers.lockstep import LockstepSim
+from swarmrt.recorder import Recorder
+from swarmrt.runtime import Script
+
+
+def run(tmp_path: Path, source: str, workers: int = 1, **run_keys) -> LockstepSim:
+    path = tmp_path / "script.py"
+    path.write_text(textwrap.dedent(source))
+    tree = {"run": {"robots": 3, "duration": 1.0, **run_keys}, "params": {"table": {"seen": []}}}
+    sim = LockstepSim(Script.load(path), validate(tree), Recorder(events_to=None), workers=workers)
+    try:
+        sim.summary_ = sim.run(progress=False)
+        sim.stepped = [stats.get("packets_sent", 0) for stats in sim.robot_stats()]
+    finally:
+        sim.close()
+    return sim
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_step_that_never_returns_fails_its_robot_at_the_time_limit(tmp_path, workers):
+    sim = run(tmp_path, """
+        def step(robot):
+            if robot.id == 1 and robot.step_count == 3:
+                while True:
+                    pass
+    """, workers=workers, step_time_limit=0.3)
+    assert sim.summary_["failed_robots"] == [1] and sim.summary_["script_errors"] == 1
+    [(when, robot, text)] = sim.recorder.events
+    assert (when, robot) == (0.3, 1) and text.splitlines()[-1].startswith("swarmrt.runtime.step_limit.StepTimeLimit: the step took")
+    assert sim.stepped == [10, 3, 10]  # the others went on to the end
+
+
+def test_a_script_that_exits_ends_its_robot_not_the_run(tmp_path):
+    sim = run(tmp_path, """
+        import sys
+
+        def step(robot):
+            if robot.id == 2 and robot.step_count == 4:
+                sys.exit(0)
+    """)
+    assert sim.summary_["failed_robots"] == [2] and sim.stepped == [10, 10, 4]
+    assert sim.recorder.events[0][2].splitlines()[-1] == "SystemExit: 0"
+
+
+def test_what_a_caught_error_left_behind_fails_its_robot_when_it_goes_out(tmp_path):
+    # join() records the membership before the announcement fails; the announcement goes out later.
+    sim = run(tmp_path, """
+        def init(robot):
+            try:
+                robot.swarm(2 ** 64).join()
+            except Exception:
+                pass
+
+        def step(robot):
+            pass
+    """)
+    assert sim.summary_["failed_robots"] == [0, 1, 2] and sim.summary_["steps"] == 10
+
+
+def test_each_robot_has_its_own_nested_params(tmp_path):
+    sim = run(tmp_path, """
+        def step(robot):
+            robot.params["table"]["seen"].append(robot.id)
+            robot.log("seen", len(robot.params["table"]["seen"]))
+    """)
+    for robot in range(3):
+        assert sim.recorder.series("seen", robot)[1] == list(range(1, 11))  # its own appends only
