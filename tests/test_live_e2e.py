@@ -400,3 +400,19 @@ def test_a_robot_process_says_when_its_hub_does_not_answer():
         robot.kill()
         robot.wait()
     assert "swarmrt robot 0: waiting for the hub at tcp/127.0.0.1:" in line and "is it running" in line
+
+
+def test_a_robot_started_by_hand_without_a_start_says_what_it_waits_for():
+    import select
+
+    from live_harness import running_hub
+
+    with running_hub("default", robots=1) as (endpoint, hub):
+        robot = subprocess.Popen([*LIVE_CLI, "robot", "--id", "0", "gossip", "--hub", endpoint], stderr=subprocess.PIPE, text=True)
+        try:
+            ready, _, _ = select.select([robot.stderr], [], [], 30)
+            line = robot.stderr.readline() if ready else ""
+        finally:
+            robot.kill()
+            robot.wait()
+    assert line.startswith("swarmrt robot 0: waiting for the run's start from its launcher (without one, give --start now")

@@ -192,7 +192,8 @@ def manifest(lab: LabDir, hub_host: str = "HUB") -> str:
         f"Keep offline (only `swarmrt keys rotate` needs it): {lab.ca / 'ca.key'}",
         "",
         f"Hub machine: copy {lab.hub}/ (ca.crt, hub.crt, hub.key, users.txt), then run",
-        f"  swarmrt hub --listen tls/{hub_host}:7447 --robots {len(robots)} --secure {lab.users} \\",
+        f"  swarmrt hub --listen tls/{hub_host}:7447 --robots {max(int(r[5:]) for r in robots) + 1 if robots else 0} "
+        f"--secure {lab.users} \\",
         f"    --tls-ca {lab.hub}/ca.crt --tls-cert {lab.hub}/hub.crt --tls-key {lab.hub}/hub.key --mtls",
         "",
         "Each Khepera IV r: copy robot<r>/agent.key only (the agent's --key-file), e.g.",

@@ -190,7 +190,7 @@ def cmd_router(args: argparse.Namespace) -> int:
                               "it; connect each process on this machine to the secure hub itself (docs/security.md)")
     stop = stop_on_signals()
     with open_router(args.listen, args.connect):
-        print(f"swarmrt router: listening on {', '.join(args.listen)}, peered with {', '.join(args.connect)}", flush=True)
+        print(f"swarmrt router: listening on {', '.join(args.listen)}, connecting to {', '.join(args.connect)}", flush=True)
         stop.wait()
     return 0
 

@@ -26,6 +26,7 @@ from typing import Any, Callable
 import zenoh
 
 from swarmrt.drivers.live import wire
+from swarmrt.drivers.live.process import said_as
 from swarmrt.drivers.live.robot_process import REPORT_PERIOD
 from swarmrt.drivers.live.session import Keys, Tls, open_client
 from swarmrt.mocap.capture import Capture, Observe, make_capture
@@ -65,7 +66,7 @@ class MocapProcess:
 
     def run(self, stop: threading.Event) -> dict[str, Any]:
         """Publish poses until `stop` is set; returns the final status."""
-        with open_client(self._hub, self._credentials, self._tls, stop=stop) as session:
+        with open_client(self._hub, self._credentials, self._tls, stop=stop, who=said_as("swarmrt mocap")) as session:
             self._poses = {robot: session.declare_publisher(self.keys.of("pose", robot)) for robot in self.config.bodies.values()}
             log = session.declare_publisher(self.keys.of("log", MOCAP))
             token = session.liveliness().declare_token(self.keys.of("alive", MOCAP))

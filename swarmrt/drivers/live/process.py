@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 import threading
 import time
 
 import zenoh
 
 from swarmrt.drivers.live import wire
-from swarmrt.drivers.live.session import Keys
+from swarmrt.drivers.live.session import WAIT_NOTICE, Keys
 from swarmrt.lifetime import signal_on_parent_death
 
 # Set by the launcher in its children's environment: the launcher's pid.
@@ -28,9 +29,21 @@ def die_with_launcher() -> None:
         os.kill(os.getpid(), signal.SIGTERM)
 
 
-def wait_for_start(session: zenoh.Session, keys: Keys, stop: threading.Event) -> dict | None:
-    """The run's start message ({"epoch": s, "duration": s or None}) from the launcher; None if stopped first."""
+def said_as(who: str) -> str | None:
+    """`who`, for the waiting notices of a process started by hand; None in a launch, whose launcher
+    says what its processes wait for (a hundred robots would each say it at start-up)."""
+    return None if LAUNCHER_PID_ENV in os.environ else who
+
+
+def wait_for_start(session: zenoh.Session, keys: Keys, stop: threading.Event, who: str | None = None) -> dict | None:
+    """The run's start message ({"epoch": s, "duration": s or None}) from the launcher; None if stopped first.
+    With `who`, a wait past WAIT_NOTICE s is said once on stderr (a process started by hand, no launcher)."""
+    since, said = time.monotonic(), who is None
     while not stop.is_set():
+        if not said and time.monotonic() - since >= WAIT_NOTICE:
+            said = True
+            print(f"{who}: waiting for the run's start from its launcher (without one, give --start now or --start EPOCH)",
+                  file=sys.stderr, flush=True)
         for reply in session.get(keys.start, timeout=1.0):
             if reply.ok is None:
                 continue

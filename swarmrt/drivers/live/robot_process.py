@@ -36,7 +36,7 @@ import sys
 import threading
 import time
 from collections import Counter, deque
-from typing import Any, Callable
+from typing import Any
 
 import zenoh
 
@@ -44,7 +44,7 @@ from swarmrt.config import Config
 from swarmrt.drivers.clocks import RobotClocks
 from swarmrt.drivers.collector import fewer_collections
 from swarmrt.drivers.live import wire
-from swarmrt.drivers.live.process import sleep_until, wait_for_start
+from swarmrt.drivers.live.process import said_as, sleep_until, wait_for_start
 from swarmrt.drivers.live.session import HUB, Keys, Tls, open_client
 from swarmrt.recorder import Sink
 from swarmrt.runtime import Delivery, RobotRuntime, Script
@@ -55,8 +55,6 @@ from swarmrt.commands import STOP, Command, Sensors
 REPORT_PERIOD = 0.5
 # Seconds a body has to report before the robot gives up (a real robot: telemetry flowing).
 BODY_START_TIMEOUT = 5.0
-# s without an answer from the hub before a robot process says it is waiting for it
-HUB_WAIT_NOTICE = 3.0
 # A pose from motion capture older than this (s, by this machine's clock) is no longer given to the script.
 POSE_MAX_AGE = 1.0
 
@@ -161,7 +159,7 @@ class RobotProcess:
             if self._local_body is not None:
                 # The robot answers or the process ends with the reason now, whether or not a hub is up.
                 self._local_body.start(BODY_START_TIMEOUT)
-            with open_client(self._hub, self._credentials, self._tls, stop, check=self._waiting_for_hub()) as session:
+            with open_client(self._hub, self._credentials, self._tls, stop, who=said_as(f"swarmrt robot {self.id}")) as session:
                 self._session_id = str(session.info.zid())
                 self.body = self._local_body or WorldLink(session, self.keys, self.id)
                 try:
@@ -174,20 +172,6 @@ class RobotProcess:
                 self._local_body.close()  # however the run ended, even before the session opened
         return status
 
-    def _waiting_for_hub(self) -> Callable[[], None]:
-        """What open_client calls between attempts: says once, after HUB_WAIT_NOTICE s, that the hub is not answering."""
-        since = time.monotonic()
-        said = False
-
-        def check() -> None:
-            nonlocal said
-            if not said and time.monotonic() - since >= HUB_WAIT_NOTICE:
-                said = True
-                print(f"swarmrt robot {self.id}: waiting for the hub at {self._hub} (is it running, and listening there?)",
-                      file=sys.stderr, flush=True)
-
-        return check
-
     def _run_with(self, session: zenoh.Session, stop: threading.Event, start: dict[str, Any] | None) -> dict[str, Any]:
         assert self.body is not None
         if self._local_body is None:
@@ -197,7 +181,7 @@ class RobotProcess:
         log = session.declare_publisher(self.keys.of("log", self.id))
         local = self._local_body_publishers(session)
         token = session.liveliness().declare_token(self.keys.of("alive", self.id))
-        start = start or wait_for_start(session, self.keys, stop)
+        start = start or wait_for_start(session, self.keys, stop, who=said_as(f"swarmrt robot {self.id}"))
         if start is not None:
             with fewer_collections():
                 self._tick(start, stop, tx, log, local)

@@ -105,6 +105,9 @@ def _role_rules(user: str, keys: Keys, robots: int) -> list[dict[str, Any]]:
             _rule(f"{user}-watch", ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"], everything),
             _rule(f"{user}-start", ["declare_queryable", "reply"], [keys.start]),
         ]
+    if user.startswith("robot") and user[5:].isdigit():
+        raise ValueError(f"user {user!r} has no role in a swarm of {robots} robots (ids 0 .. {robots - 1}): give the hub "
+                         f"--robots {int(user[5:]) + 1} or more, or leave {user} out of the users file")
     raise ValueError(f"user {user!r} has no role: expected robot<id> (id < {robots}), world*, mocap* or observer*")
 
 

@@ -11,7 +11,9 @@ import json
 import os
 import re
 import socket
+import sys
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -185,18 +187,26 @@ class ConnectStopped(KeyboardInterrupt):
 _OPEN_ATTEMPT_MS = 500
 
 
+# s without a session before a waiting process says so (`open_client`'s `who`)
+WAIT_NOTICE = 3.0
+
+
 def open_client(hub: str, credentials: tuple[str, str] | None = None, tls: Tls | None = None,
-                stop: threading.Event | None = None, check: Callable[[], None] | None = None) -> zenoh.Session:
+                stop: threading.Event | None = None, check: Callable[[], None] | None = None,
+                who: str | None = None) -> zenoh.Session:
     """A client session to the hub at endpoint `hub` (e.g. "tcp/127.0.0.1:7447", or "tls/HOST:PORT" with `tls`).
 
     It waits for the hub as long as it takes, in attempts of _OPEN_ATTEMPT_MS: Zenoh's open
     blocks in native code, where Python runs no signal handler, so between attempts a SIGTERM
     is handled, and once it has set `stop` the wait ends with ConnectStopped. `check`, called
     between attempts too, ends the wait by raising (the launcher's: its hub process has died).
+    With `who` (e.g. "swarmrt robot 3"), a wait past WAIT_NOTICE s is said once on stderr: Zenoh
+    tells a hub that is not there from one that refuses this login or certificate only in its logs.
     (Opening in a helper thread instead left sessions that did not reconnect after a hub restart.)
     """
     config = zenoh_config("client", connect=[hub], credentials=credentials, tls=tls,
                           extra={"connect/timeout_ms": _OPEN_ATTEMPT_MS, "connect/exit_on_failure": True})
+    since, said = time.monotonic(), who is None
     while True:
         try:
             return zenoh.open(config)
@@ -205,6 +215,10 @@ def open_client(hub: str, credentials: tuple[str, str] | None = None, tls: Tls |
                 raise ConnectStopped(f"stopped before the hub at {hub} answered") from None
             if check is not None:
                 check()
+            if not said and time.monotonic() - since >= WAIT_NOTICE:
+                said = True
+                print(f"{who}: waiting for the hub at {hub} (is it running and listening there, and does it take "
+                      "this process's login and certificate?)", file=sys.stderr, flush=True)
             # not up yet (or refused us): try again
 
 

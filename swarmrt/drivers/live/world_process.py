@@ -26,7 +26,7 @@ import zenoh
 
 from swarmrt.config import Config
 from swarmrt.drivers.live import wire
-from swarmrt.drivers.live.process import sleep_until, wait_for_start
+from swarmrt.drivers.live.process import said_as, sleep_until, wait_for_start
 from swarmrt.drivers.live.robot_process import REPORT_PERIOD
 from swarmrt.drivers.live.session import Keys, Tls, open_client, robot_id_of
 from swarmrt.recorder import Sink
@@ -81,7 +81,7 @@ class WorldProcess:
 
     def run(self, stop: threading.Event, start: dict[str, Any] | None = None) -> dict[str, Any]:
         """Run until `stop` or the end of the run's duration; returns the final counters."""
-        with open_client(self._hub, self._credentials, self._tls, stop) as session:
+        with open_client(self._hub, self._credentials, self._tls, stop, who=said_as("swarmrt world")) as session:
             commands = session.declare_subscriber(self.keys.of("cmd"), self._on_command)
             token = session.liveliness().declare_token(self.keys.of("alive", WORLD))
             log = session.declare_publisher(self.keys.of("log", WORLD))
@@ -108,7 +108,7 @@ class WorldProcess:
         thread = threading.Thread(target=announce, daemon=True)
         thread.start()
         try:
-            return wait_for_start(session, self.keys, stop)
+            return wait_for_start(session, self.keys, stop, who=said_as("swarmrt world"))
         finally:
             announcing.set()
             thread.join()
