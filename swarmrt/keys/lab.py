@@ -200,6 +200,7 @@ def manifest(lab: LabDir, hub_host: str = "HUB") -> str:
         f"  scp {root}/robot0/agent.key root@kh4-00:swarmrt-agent.key   # then: swarmrt-agent --key-file swarmrt-agent.key",
         "",
         "The lab PC that runs the robot processes (the bridges) and the other roles: copy the role's directory, then",
+        "(every process started by hand also takes the run's common start: --start EPOCH, the same for all)",
     ]
     for role in robots[:1] + services:
         if role == "observer":
