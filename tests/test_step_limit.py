@@ -75,3 +75,18 @@ def test_each_robot_has_its_own_nested_params(tmp_path):
     """)
     for robot in range(3):
         assert sim.recorder.series("seen", robot)[1] == list(range(1, 11))  # its own appends only
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_destroy_that_raises_is_said_and_counted_as_a_steps_error_is(tmp_path, workers):
+    sim = run(tmp_path, """
+        def step(robot):
+            pass
+
+        def destroy(robot):
+            if robot.id == 1:
+                raise RuntimeError("cannot let go")
+    """, workers=workers)
+    assert sim.summary_["failed_robots"] == [1] and sim.summary_["script_errors"] == 1
+    [(when, robot, text)] = sim.recorder.events
+    assert (when, robot) == (1.0, 1) and text.splitlines()[-1] == "RuntimeError: cannot let go"

@@ -174,9 +174,8 @@ class LockstepSim:
             robot_id = self.ids[i]
             packets[i] = packet
             commands[robot_id] = command
-            if failure is not None and robot_id not in self._reported_failures:
-                self._reported_failures.add(robot_id)
-                self.recorder.event(now, robot_id, f"script error, robot stopped:\n{failure}")
+            if failure is not None:
+                self._report_failure(now, robot_id, failure)
             if logs:
                 self.recorder.metrics(time, robot_id, dict(logs))
         self._next_k[stepping] += 1
@@ -215,6 +214,12 @@ class LockstepSim:
         swarm = self.swarm_metrics(poses)
         self.recorder.metrics(now, None, swarm | counters)
 
+    def _report_failure(self, now: float, robot_id: int, failure: str) -> None:
+        """Record a robot's script error, once."""
+        if robot_id not in self._reported_failures:
+            self._reported_failures.add(robot_id)
+            self.recorder.event(now, robot_id, f"script error, robot stopped:\n{failure}")
+
     def run(self, progress: bool = True) -> dict[str, Any]:
         """Step to the end; returns the summary (also what `summary.json` holds)."""
         started = wallclock.perf_counter()
@@ -226,10 +231,16 @@ class LockstepSim:
             finally:
                 self._record_swarm()
                 self.wall_time += wallclock.perf_counter() - started
-                for runtime in self.runtimes:
+                failed = []
+                for i, runtime in enumerate(self.runtimes):
+                    before = runtime.failure
                     runtime.close()
+                    if runtime.failure is not None and before is None:
+                        failed.append((i, runtime.failure))
                 if self._robot_workers is not None:
-                    self._robot_workers.finish()
+                    failed += self._robot_workers.finish()
+                for i, failure in failed:  # a destroy(robot) that raised, said as a step's error is
+                    self._report_failure(self.time, self.ids[i], failure)
                 self.recorder.close()
         return self.summary()
 

@@ -282,10 +282,12 @@ class RobotWorkers:
             held.clear()
         self._request(("reset",))
 
-    def finish(self) -> None:
-        """End of run: every robot's destroy(robot) (RobotRuntime.close); nothing if an error stopped the workers."""
-        if not self.broken:
-            self._request(("finish",))
+    def finish(self) -> list[tuple[int, str]]:
+        """End of run: every robot's destroy(robot) (RobotRuntime.close); (robot, traceback) of those whose
+        destroy failed. Nothing if an error stopped the workers."""
+        if self.broken:
+            return []
+        return sorted(failed for reply in self._request(("finish",)) for failed in reply)
 
     def stats(self) -> list[dict[str, int]]:
         """Each robot's counters (RobotRuntime.stats), in id order; empty once an error stopped the workers."""
@@ -367,9 +369,14 @@ class _Worker:
         for runtime in self.runtimes.values():
             runtime.reset()
 
-    def finish(self) -> None:
-        for runtime in self.runtimes.values():
+    def finish(self) -> list[tuple[int, str]]:
+        failed = []
+        for i, runtime in self.runtimes.items():
+            before = runtime.failure
             runtime.close()
+            if runtime.failure is not None and before is None:
+                failed.append((i, runtime.failure))
+        return failed
 
     def stats(self) -> list[tuple[int, dict[str, int]]]:
         return [(i, dict(runtime.stats)) for i, runtime in self.runtimes.items()]
