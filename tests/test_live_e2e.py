@@ -289,6 +289,7 @@ def test_a_process_whose_hub_never_answers_still_stops_on_sigterm(role):
 def test_a_script_error_stops_its_robot_only_and_is_said_once_with_the_time_it_happened(tmp_path, capfd):
     script = tmp_path / "raise_once.py"
     script.write_text("def step(robot):\n    if robot.id == 1 and robot.step_count == 5:\n        raise RuntimeError('boom')\n"
+                      "    if robot.step_count == 0:\n        print('robot', robot.id, 'says hello')\n"
                       "    robot.log('alive', 1)\n")
     config = validate({"run": {"robots": 3, "duration": 2.0, "seed": 1}})
     launch = Launch(script, config, endpoint=_endpoint(), status_to=None)
@@ -298,7 +299,9 @@ def test_a_script_error_stops_its_robot_only_and_is_said_once_with_the_time_it_h
     assert (robot, when) == (1, 0.5) and "RuntimeError: boom" in text  # step 5 at 10 Hz, not the robot's last report
     assert len(launch.recorder.series("alive", 1)[0]) == 5  # it stopped at its failing step
     assert len(launch.recorder.series("alive", 0)[0]) >= 15  # the others went on
-    assert capfd.readouterr().err.count("script error") == 1
+    err = capfd.readouterr().err
+    assert err.count("script error") == 1
+    assert all(f"robot {i} says hello" in err for i in range(3))  # a robot's print reaches the launcher's stderr
 
 
 class RecordingBody:

@@ -282,7 +282,8 @@ class Launch:
             process = self._forks.fork(command[3:], env)  # the arguments after `python -m swarmrt.drivers.live.cli`
         else:
             # New session: a Ctrl-C reaches the launcher only, which then stops children in order.
-            process = subprocess.Popen(command, env=env, start_new_session=True, stdout=subprocess.DEVNULL)
+            process = subprocess.Popen(command, env=env, start_new_session=True,
+                                       stdout=sys.stderr if role == "robot" else subprocess.DEVNULL)  # as the template's
         child = _Child(role, process, robot)
         self.children.append(child)
         return child

@@ -64,11 +64,12 @@ def _child(argv: list[str], env: dict[str, str], control: tuple[int, int]) -> No
             ctypes.CDLL(None).prctl(_PR_SET_NAME, process_name(argv).encode(), 0, 0, 0)
         os.setsid()
         devnull = os.open(os.devnull, os.O_RDWR)
-        for fd in control:  # the template's pipes to the launcher; robots' stdout is thrown away, as before
+        for fd in control:  # the template's pipes to the launcher
             os.dup2(devnull, fd)
         os.close(devnull)
         sys.stdin = open(os.devnull)
-        sys.stdout = open(os.devnull, "w")
+        # What a robot's script prints goes to the launcher's stderr; the services' own stdout is not news.
+        sys.stdout = sys.stderr if argv[:1] == ["robot"] else open(os.devnull, "w")
         for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGCHLD):
             signal.signal(signum, signal.SIG_DFL)
         signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)  # a stop sent meanwhile ends the child now
