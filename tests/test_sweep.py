@@ -149,9 +149,13 @@ def test_resume_runs_only_what_is_missing(tiny_sweep: tuple[str, Path], tmp_path
 
 def test_a_different_spec_does_not_mix_into_an_existing_directory(tiny_sweep: tuple[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     _, out = tiny_sweep
+    runs = (out / "runs.csv").read_text()
     other = write_spec(tmp_path, TINY_SPEC.replace("duration = 2.0", "duration = 3.0"))
     assert main(["sweep", other, "--out", str(out)]) == 2
-    assert "holds runs of another spec" in capsys.readouterr().err
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"swarmrt: error: {out / 'spec.json'}: {out} holds 4 finished runs of another spec: ")
+    assert "`run.duration` (2.0 there, 3.0 here)" in err and "script" not in err and len(err.splitlines()) == 1
+    assert (out / "runs.csv").read_text() == runs
 
 
 @pytest.mark.parametrize(
@@ -175,6 +179,9 @@ def test_a_different_spec_does_not_mix_into_an_existing_directory(tiny_sweep: tu
         (("[report.mean_speed]", "[report.seed]"), "`report.seed`: the name is already a column"),
         (('stats = ["mean"]', 'stats = ["mean"]\nwindow = 3'), "`report.mean_speed.window`: unknown key"),
         ((str(RANDOM_WALK), "no_such_script.py"), "script not found"),
+        (("epsilon = [0.1, 0.3]", "epsilon = [0.1, 0.3, 0.1]"), "`grid.epsilon`: 0.1 is listed twice"),
+        (('"delay.max" = [0.0, 0.2]', '"delay.max" = [0.0, 0.2, 0.20]'), "`grid.delay.max`: 0.2 is listed twice"),
+        (("{ epsilon = 0.1, ", "{ epsilon = 0.2, "), "`sweep.exclude[0].epsilon`: 0.2 is not a value of `grid.epsilon` (0.1, 0.3)"),
     ],
 )
 def test_bad_spec_is_one_line_naming_file_and_key_with_exit_2(

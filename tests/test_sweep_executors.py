@@ -140,3 +140,20 @@ def test_scheduler_and_workers_together_are_refused(tmp_path: Path, capsys: pyte
     assert main(["sweep", write_spec(tmp_path, kill=False), "--out", str(tmp_path / "out"), "--workers", "2",
                  "--scheduler", "tcp://127.0.0.1:1"]) == 2
     assert "--workers applies to local worker processes" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("address", "reason"),
+    [
+        ("tcp://127.0.0.1:1", "no Dask scheduler answered: Timed out trying to connect to tcp://127.0.0.1:1 after 0.5 s"),
+        ("tcp://127.0.0.1:port", "not a scheduler address like tcp://HOST:8786"),
+    ],
+)
+def test_a_scheduler_that_does_not_answer_is_one_line_naming_it_and_creates_no_directory(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], address: str, reason: str) -> None:
+    out = tmp_path / "out"
+    with dask.config.set({"distributed.comm.timeouts.connect": "0.5s"}):
+        assert main(["sweep", write_spec(tmp_path, kill=False), "--out", str(out), "--scheduler", address]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"swarmrt: error: --scheduler {address}: {reason}") and len(err.splitlines()) == 1
+    assert not out.exists()

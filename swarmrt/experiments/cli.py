@@ -11,7 +11,8 @@ Runs every combination of the spec's grid with every seed, one lockstep run per
 worker process (or per task of a Dask cluster with --scheduler), and writes into DIR:
   runs.csv     one row per run: swept values, seed, one column per measure of the
                spec's [report.NAME] tables, wall_time (s), script_errors
-  table.md     per combination: each measure's aggregates over the runs, runs
+  table.md     per combination: each measure's aggregates over the runs, runs,
+               script errors, links to the figures
   figures/     METRIC_NNN.png per swarm metric and combination (all runs, the
                measure's line), summary_NAME.png per measure
   series/      each run's reported swarm metrics per control step (.npy); spec.json
@@ -53,19 +54,20 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     executor = LocalExecutor(args.workers) if args.scheduler is None else DaskExecutor(args.scheduler)
     outcome = run_sweep(spec, args.out, executor)
     stats = summarize(spec, args.out)
-    written = [write_table(spec, args.out, stats)]
     finished = outcome.skipped + outcome.completed
     if outcome.interrupted:
+        write_table(spec, args.out, stats)
         print(f"swarmrt sweep {spec.name}: interrupted, {finished} of {outcome.total} runs in {args.out / 'runs.csv'}; "
               f"the same command resumes", file=sys.stderr)
         return 130
-    written += write_figures(spec, args.out, stats)
+    figures = write_figures(spec, args.out, stats)  # before the table, which links the figures that exist
+    table = write_table(spec, args.out, stats)
     print(f"swarmrt sweep {spec.name}: {outcome.completed} runs done, {outcome.skipped} already in {args.out / 'runs.csv'}")
-    print(f"  wrote {written[0]} and {len(written) - 1} figures in {args.out / 'figures'}")
+    print(f"  wrote {table} and {len(figures)} figures in {args.out / 'figures'}")
     errors = sum(entry.script_errors for entry in stats)
     if errors:
-        print(f"swarmrt sweep {spec.name}: warning: {errors} script errors (column script_errors of runs.csv); "
-              "those robots stopped, so their runs do not measure the controller", file=sys.stderr)
+        print(f"swarmrt sweep {spec.name}: warning: {errors} script errors (column script_errors of runs.csv, "
+              f"marked in {table}); those robots stopped, so their runs do not measure the controller", file=sys.stderr)
     return 0
 
 

@@ -154,21 +154,35 @@ class DaskExecutor:
 
     A worker that dies mid-run loses that run only: the scheduler gives the task to another worker
     (up to its `distributed.scheduler.allowed-failures`, default 3, then the sweep stops with KilledWorker).
-    Workers need swarmrt installed (the job carries the script's text, so not the spec's files)."""
+    Workers need swarmrt installed (the job carries the script's text, so not the spec's files).
+    A scheduler address that is malformed, or that no scheduler answers within Dask's
+    `distributed.comm.timeouts.connect` (default 30 s), is a ConfigError naming --scheduler."""
 
     def __init__(self, cluster: Any) -> None:
         try:
-            import distributed  # noqa: F401
+            from distributed.comm.addressing import get_address_host_port
         except ImportError:
             raise ConfigError("--scheduler needs Dask's distributed: pip install 'swarmrt[dask]'") from None
+        if isinstance(cluster, str):
+            try:
+                get_address_host_port(cluster)
+            except ValueError as error:
+                raise ConfigError(f"--scheduler {cluster}: not a scheduler address like tcp://HOST:8786 ({error})") from None
         self.cluster = cluster
-        self.description = f"Dask scheduler {getattr(cluster, 'scheduler_address', cluster)}"
+        self.address = getattr(cluster, "scheduler_address", cluster)
+        self.description = f"Dask scheduler {self.address}"
 
     @contextmanager
     def session(self, jobs: list[RunJob]) -> Iterator[_DaskSession]:
         from distributed import Client
 
-        client = self.cluster if isinstance(self.cluster, Client) else Client(self.cluster, set_as_default=False)
+        if isinstance(self.cluster, Client):
+            client = self.cluster
+        else:
+            try:
+                client = Client(self.cluster, set_as_default=False)
+            except OSError as error:  # "Timed out trying to connect to tcp://... after 30 s"
+                raise ConfigError(f"--scheduler {self.address}: no Dask scheduler answered: {error}") from None
         try:
             # A key of its own per submission: an earlier sweep's run of the same (combination, seed) is another task.
             futures = [client.submit(execute, job, key=f"swarmrt-run-{job.combination}-{job.seed}-{os.urandom(4).hex()}")

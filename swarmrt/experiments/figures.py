@@ -2,10 +2,19 @@
 
 from __future__ import annotations
 
+import textwrap
 from typing import Literal, Mapping, Sequence
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+
+
+def _title(figure: Figure, axes: Axes, text: str, fontsize: float) -> None:
+    """`text` as the title of `axes`, broken into lines that fit the figure's width."""
+    width = figure.get_figwidth() * 72 - 2 * fontsize  # points, less a margin
+    per_line = int(width / (0.62 * fontsize))  # DejaVu Sans averages under 0.62 em per character
+    axes.set_title(textwrap.fill(text, per_line, break_long_words=False, break_on_hyphens=False), fontsize=fontsize)
 
 
 def series_figure(
@@ -30,7 +39,7 @@ def series_figure(
         label, value = line
         axes.axhline(value, color="tab:red", linestyle="--", label=f"{label} = {value:.4g}")
         axes.legend(loc="best")
-    axes.set_title(f"{title}  ({len(runs)} runs)", fontsize=8)
+    _title(figure, axes, f"{title}  ({len(runs)} run{'' if len(runs) == 1 else 's'})", 8)
     axes.set_xlabel("simulated time (s)")
     axes.set_ylabel(f"true {metric}" if metric == "lambda2" else metric)
     axes.grid(alpha=0.3)
@@ -65,7 +74,7 @@ def summary_figure(
         axes.plot(positions, references, "_", color="tab:red", markersize=18, markeredgewidth=2, label="reference")
     axes.set_xticks(positions, labels, fontsize=6)
     axes.set_ylabel(ylabel)
-    axes.set_title(title, fontsize=9)
+    _title(figure, axes, title, 9)
     axes.grid(alpha=0.3, axis="y")
     axes.legend(loc="best", fontsize=7)
     return figure

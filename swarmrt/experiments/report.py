@@ -42,8 +42,11 @@ def summarize(spec: SweepSpec, out: Path) -> list[CombinationStats]:
     return stats
 
 
-def _number(value: float | None) -> str:
-    return "–" if value is None or math.isnan(value) else f"{value:.4f}"
+def _number(value: float | None, stat: str | None = None) -> str:
+    """A table cell: 4 decimals, a count (the `finite` aggregate) as an integer, – for none."""
+    if value is None or math.isnan(value):
+        return "–"
+    return f"{value:.0f}" if stat == "finite" else f"{value:.4f}"
 
 
 def _reference(reference: Reference | None, spec: SweepSpec, combination: Combination) -> float | None:
@@ -58,13 +61,15 @@ def figure_paths(spec: SweepSpec, combination: Combination) -> dict[str, str]:
 
 def write_table(spec: SweepSpec, out: Path, stats: list[CombinationStats]) -> Path:
     """table.md: one row per combination in grid order: swept values, each measure's aggregates over the
-    runs (and, with a gap reference, the reference and the aggregates of reference minus value), runs, figures."""
+    runs (and, with a gap reference, the reference and the aggregates of reference minus value), runs,
+    script errors (a note under the table names the combinations that have any), links to the figures
+    that exist (write_figures first; an interrupted sweep has none, which a note says)."""
     header = [*spec.axes]
     for measure in spec.measures:
         header += [f"{measure.name} {stat}" for stat in measure.stats]
         if measure.gap is not None:
             header += [f"{measure.gap}", *(f"{measure.name} gap {stat}" for stat in measure.stats)]
-    header += ["runs", "figures"]
+    header += ["runs", "script errors", "figures"]
     explained = []
     for measure in spec.measures:
         gap = f"; gap = {measure.gap} minus the run's value" if measure.gap is not None else ""
@@ -73,7 +78,7 @@ def write_table(spec: SweepSpec, out: Path, stats: list[CombinationStats]) -> Pa
         f"# {spec.name}",
         "",
         *([spec.description, ""] if spec.description else []),
-        f"Script `{spec.script_text}`, seeds {spec.seeds[0]}..{spec.seeds[-1]} ({len(spec.seeds)} per combination). "
+        f"Script `{spec.script_as_written}`, seeds {spec.seeds[0]}..{spec.seeds[-1]} ({len(spec.seeds)} per combination). "
         "std is the sample standard deviation (ddof = 1); nan values (a time_to never reached) are left out of "
         "the aggregates, `finite` counts the others.",
         "",
@@ -82,16 +87,27 @@ def write_table(spec: SweepSpec, out: Path, stats: list[CombinationStats]) -> Pa
         "| " + " | ".join(header) + " |",
         "|" + "|".join("---:" for _ in header) + "|",
     ]
+    missing_figures = False
     for entry in stats:
         numbers = []
         for measure in spec.measures:
-            numbers += [_number(entry.aggregate(measure, stat)) for stat in measure.stats]
+            numbers += [_number(entry.aggregate(measure, stat), stat) for stat in measure.stats]
             if measure.gap is not None:
                 reference = _reference(measure.gap, spec, entry.combination)
                 gaps = reference - entry.values[measure.name]
-                numbers += [_number(reference), *(_number(AGGREGATES[stat](gaps)) for stat in measure.stats)]
-        figures = " ".join(f"[{metric}]({path})" for metric, path in figure_paths(spec, entry.combination).items())
-        lines.append("| " + " | ".join([*entry.combination.cells, *numbers, str(len(entry.seeds)), figures]) + " |")
+                numbers += [_number(reference), *(_number(AGGREGATES[stat](gaps), stat) for stat in measure.stats)]
+        paths = figure_paths(spec, entry.combination)
+        figures = " ".join(f"[{metric}]({path})" for metric, path in paths.items() if (out / path).exists())
+        missing_figures |= not all((out / path).exists() for path in paths.values())
+        errors = f"**{entry.script_errors}**" if entry.script_errors else "0"
+        lines.append("| " + " | ".join([*entry.combination.cells, *numbers, str(len(entry.seeds)), errors, figures]) + " |")
+    erring = [entry for entry in stats if entry.script_errors]
+    if erring:
+        lines += ["", f"**Script errors** in {len(erring)} of {len(stats)} combinations "
+                      f"({'; '.join(entry.combination.label for entry in erring)}): a robot whose script raised "
+                      "stopped, so these rows do not measure the controller (runs.csv, column script_errors, per run)."]
+    if missing_figures:
+        lines += ["", "Figures are written when every run is done; the same command resumes the sweep."]
     path = out / "table.md"
     path.write_text("\n".join(lines) + "\n")
     return path

@@ -81,10 +81,9 @@ def plan_runs(spec: SweepSpec, skip: set[tuple[int, int]] = frozenset()) -> list
     each run's config has its start poses explicit, shared by all runs of a seed (see `start_poses`)."""
     epsilon = spec.accept_epsilon
     starts: dict[tuple, list[list[float]]] = {}
-    source = spec.script.read_text()
     return [
         RunJob(combination.index, seed, _with_start(spec.config(combination, seed), epsilon, starts), spec.script,
-               source, spec.measures)
+               spec.script_source, spec.measures)
         for combination in spec.combinations()
         for seed in spec.seeds
         if (combination.index, seed) not in skip

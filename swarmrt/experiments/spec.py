@@ -26,6 +26,7 @@ several keys at once so that a spec states the protocol, not its plumbing.
 from __future__ import annotations
 
 import copy
+import hashlib
 import itertools
 import json
 import re
@@ -80,7 +81,8 @@ class SweepSpec:
     source: str
     description: str
     script: Path
-    script_text: str
+    script_as_written: str  # sweep.script of the spec: a path relative to the spec file, or a built-in's name
+    script_source: str  # the script's text, read once: what every run executes
     seeds: tuple[int, ...]
     base: dict[str, Any]
     axes: dict[str, list[Any]]
@@ -126,9 +128,10 @@ class SweepSpec:
         return validate(tree, self.source)
 
     def identity(self) -> dict[str, Any]:
-        """What makes two sweeps the same experiment (stored as spec.json, compared on resume)."""
-        return {"name": self.name, "script": self.script_text, "seeds": list(self.seeds), "base": self.base,
-                "grid": self.axes, "exclude": list(self.exclude), "report": self.report}
+        """What makes two sweeps the same experiment (stored as spec.json, compared on resume): what the runs
+        execute and report. Not the spec's file name nor the script's path: a renamed copy is the same experiment."""
+        return {"script_sha256": hashlib.sha256(self.script_source.encode()).hexdigest(), "seeds": list(self.seeds),
+                "base": self.base, "grid": self.axes, "exclude": list(self.exclude), "report": self.report}
 
 
 def cell(value: Any) -> str:
@@ -140,12 +143,12 @@ def cell(value: Any) -> str:
     return json.dumps(value, sort_keys=True)
 
 
-def _flatten(table: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+def flatten(table: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     """TOML tables to dotted keys, so `delay.max = [...]` and `"delay.max" = [...]` mean the same."""
     flat: dict[str, Any] = {}
     for key, value in table.items():
         if isinstance(value, dict):
-            flat |= _flatten(value, f"{prefix}{key}.")
+            flat |= flatten(value, f"{prefix}{key}.")
         else:
             flat[f"{prefix}{key}"] = value
     return flat
@@ -162,8 +165,8 @@ def parse_spec(tree: dict[str, Any], name: str, source: str, base_dir: Path) -> 
     for key in sweep:
         if key not in SWEEP_KEYS:
             raise ConfigError(f"{source}: unknown key `sweep.{key}` (expected one of {', '.join(SWEEP_KEYS)})")
-    script_text = sweep.get("script")
-    if not isinstance(script_text, str):
+    script_as_written = sweep.get("script")
+    if not isinstance(script_as_written, str):
         raise ConfigError(f"{source}: `sweep.script`: the controller script's path (a string) is required")
     seeds = _parse_seeds(sweep.get("seeds"), source)
     description = sweep.get("description", "")
@@ -174,10 +177,11 @@ def parse_spec(tree: dict[str, Any], name: str, source: str, base_dir: Path) -> 
     measures = _parse_report(report, axes, source)
     validate(tree, source)
     try:
-        script = Script.load(SCRIPTS.resolve(script_text, base_dir))
+        script = Script.load(SCRIPTS.resolve(script_as_written, base_dir))
     except (ScriptError, ConfigError) as error:
         raise ConfigError(f"{source}: `sweep.script`: {error}") from None
-    spec = SweepSpec(name, source, description, script.path, script_text, seeds, tree, axes, exclude, measures, report)
+    spec = SweepSpec(name, source, description, script.path, script_as_written, script.path.read_text(), seeds, tree,
+                     axes, exclude, measures, report)
     combinations = spec.combinations()
     if not combinations:
         raise ConfigError(f"{source}: `sweep.exclude` leaves no combination of the grid")
@@ -200,7 +204,7 @@ def _parse_seeds(seeds: Any, source: str) -> tuple[int, ...]:
 def _parse_axes(grid: Any, source: str) -> dict[str, list[Any]]:
     if not isinstance(grid, dict) or not grid:
         raise ConfigError(f"{source}: a spec needs a [grid] table with at least one axis")
-    axes = _flatten(grid)
+    axes = flatten(grid)
     sections = set(Config.model_fields)
     for axis, values in axes.items():
         if axis not in DERIVED_AXES and ("." not in axis or axis.split(".")[0] not in sections):
@@ -210,6 +214,10 @@ def _parse_axes(grid: Any, source: str) -> dict[str, list[Any]]:
             )
         if not isinstance(values, list) or not values:
             raise ConfigError(f"{source}: `grid.{axis}`: an axis is a non-empty list of values")
+        cells = [cell(value) for value in values]  # a run's row in runs.csv is found by these
+        repeated = [text for number, text in enumerate(cells) if text in cells[:number]]
+        if repeated:
+            raise ConfigError(f"{source}: `grid.{axis}`: {repeated[0]} is listed twice (each value of an axis once)")
     if "delay.variable" in axes:
         if "delay.max" not in axes:
             raise ConfigError(f"{source}: `grid.delay.variable` needs a `grid.delay.max` axis")
@@ -227,11 +235,14 @@ def _parse_axes(grid: Any, source: str) -> dict[str, list[Any]]:
 def _parse_exclude(exclude: Any, axes: dict[str, list[Any]], source: str) -> tuple[dict[str, Any], ...]:
     if not isinstance(exclude, list) or not all(isinstance(rule, dict) for rule in exclude):
         raise ConfigError(f"{source}: `sweep.exclude`: expected a list of tables like {{ \"delay.max\" = 0.0 }}")
-    rules = tuple(_flatten(rule) for rule in exclude)
+    rules = tuple(flatten(rule) for rule in exclude)
     for number, rule in enumerate(rules):
-        for axis in rule:
+        for axis, value in rule.items():
             if axis not in axes:
                 raise ConfigError(f"{source}: `sweep.exclude[{number}].{axis}`: not an axis of [grid]")
+            if not any(value == candidate for candidate in axes[axis]):
+                raise ConfigError(f"{source}: `sweep.exclude[{number}].{axis}`: {cell(value)} is not a value of "
+                                  f"`grid.{axis}` ({', '.join(map(cell, axes[axis]))})")
     return rules
 
 

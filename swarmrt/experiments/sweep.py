@@ -68,28 +68,30 @@ def run_sweep(spec: SweepSpec, out: Path, executor: Executor | None = None, prog
     interrupted = False
     if not jobs:
         return SweepOutcome(spec.runs, len(done), 0, False)
-    if progress:
-        print(f"swarmrt sweep {spec.name}: {len(jobs)} runs on {executor.description}"
-              + (f" ({len(done)} already in {store.csv_path})" if done else ""), file=progress_to, flush=True)
-    if progress and not progress_to.isatty():
-        bar: tqdm | _ProgressLines = _ProgressLines(spec.name, spec.runs, len(done), progress_to)
-    else:
-        bar = tqdm(total=spec.runs, initial=len(done), unit="run", desc=spec.name, file=progress_to, dynamic_ncols=True,
-                   disable=not progress)
-    store.open()
-    try:
-        with executor.session(jobs) as session, bar:
-            try:
-                for result in session.results():
-                    store.add(result)
-                    completed += 1
-                    bar.update()
-            except KeyboardInterrupt:
-                interrupted = True
-                for result in session.drain():
-                    store.add(result)
-                    completed += 1
-                    bar.update()
-    finally:
-        store.close()
+    # The session first: an executor that cannot start (a scheduler that does not answer) leaves `out` as it was.
+    with executor.session(jobs) as session:
+        if progress:
+            print(f"swarmrt sweep {spec.name}: {len(jobs)} runs on {executor.description}"
+                  + (f" ({len(done)} already in {store.csv_path})" if done else ""), file=progress_to, flush=True)
+        if progress and not progress_to.isatty():
+            bar: tqdm | _ProgressLines = _ProgressLines(spec.name, spec.runs, len(done), progress_to)
+        else:
+            bar = tqdm(total=spec.runs, initial=len(done), unit="run", desc=spec.name, file=progress_to,
+                       dynamic_ncols=True, disable=not progress)
+        store.open()
+        try:
+            with bar:
+                try:
+                    for result in session.results():
+                        store.add(result)
+                        completed += 1
+                        bar.update()
+                except KeyboardInterrupt:
+                    interrupted = True
+                    for result in session.drain():
+                        store.add(result)
+                        completed += 1
+                        bar.update()
+        finally:
+            store.close()
     return SweepOutcome(spec.runs, len(done), completed, interrupted)
