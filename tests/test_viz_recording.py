@@ -147,7 +147,8 @@ def test_wall_clock_logs_timestamps(tmp_path):
     sink = RerunSink(open_recording("live", rrd=tmp_path / "w.rrd", clock="wall"), _config(), clock="wall", scene=False)
     sink.metrics(1_700_000_000.5, 2, {"lambda2_estimate": 0.3})
     sink.close()
-    [chunk] = [c for c in RrdReader(tmp_path / "w.rrd").stream().to_chunks() if c.entity_path == "/robot_metrics/lambda2_estimate/2"]
+    [chunk] = [c for c in RrdReader(tmp_path / "w.rrd").stream().to_chunks()
+               if c.entity_path == "/robot_metrics/lambda2_estimate/2" and not c.is_static]
     assert chunk.timeline_names == ["wall_time"]
     assert not any(c.entity_path.startswith("/world") for c in RrdReader(tmp_path / "w.rrd").stream().to_chunks())
 
@@ -193,3 +194,65 @@ def test_trails_and_links_hold_across_flushes(tmp_path, monkeypatch):
         pairs = sorted({tuple(sorted(pair)) for pair in links[step].tolist()})
         expected = [[track[step][a, :2], track[step][b, :2]] for a, b in pairs]
         np.testing.assert_allclose(np.array(strips).reshape(-1, 2, 2), np.array(expected).reshape(-1, 2, 2), atol=1e-6)
+
+
+def _static(chunks, path, name):
+    [value] = [row for chunk in chunks[path] if chunk["static"] and name in chunk for row in chunk[name]]
+    return value
+
+
+def _rgb(packed):
+    return (packed >> 24) & 255, (packed >> 16) & 255, (packed >> 8) & 255
+
+
+def test_the_arena_is_drawn_y_up(run):
+    """The world frame (y up) is flipped onto the screen (y down) by a transform on `world`, which the view
+    sees because its origin is `/` (a view ignores its own origin's transform); the data stay in world coordinates."""
+    from swarmrt.viz.blueprint import build
+
+    chunks = run[3]
+    assert _static(chunks, "/world", "Transform3D:scale") == [[1.0, -1.0, 1.0]]
+    [view] = [v for v in _views(build()) if v.name == "arena"]
+    assert view.origin == "/" and "/world/**" in str(view.contents)
+
+
+def _views(blueprint):
+    """Every view of a blueprint (containers hold views and containers; a view has an origin)."""
+    stack, views = [blueprint.root_container], []
+    while stack:
+        item = stack.pop()
+        if hasattr(item, "origin"):
+            views.append(item)
+        else:
+            stack.extend(item.contents)
+    return views
+
+
+def test_robot_labels_are_dark_and_below_each_disc(run):
+    _, frames, _, chunks = run
+    assert _static(chunks, "/world/labels", "Points2D:labels") == [str(i) for i in range(ROBOTS)]
+    [color] = _static(chunks, "/world/labels", "Points2D:colors")
+    assert max(_rgb(color)) < 80  # dark text, whatever the robot's colour
+    assert "Points2D:labels" not in str([c.keys() for c in chunks["/world/robots"]])
+    rows = _column(chunks, "/world/labels", "Points2D:positions")
+    offset = np.array(rows[-1][1]) - frames[-1].poses[:, :2]
+    assert np.allclose(offset[:, 0], 0.0, atol=1e-5) and np.all(offset[:, 1] < -0.07)  # below, in the world frame
+
+
+def test_series_of_the_lambda2_panel_have_distinct_colours_and_names(run):
+    chunks = run[3]
+    paths = ["/metrics/lambda2", "/metrics/epsilon"] + [f"/robot_metrics/lambda2_estimate/{i}" for i in range(ROBOTS)]
+    colors = [_rgb(_static(chunks, path, "SeriesLines:colors")[0]) for path in paths]
+    names = [_static(chunks, path, "SeriesLines:names")[0] for path in paths]
+    assert len(set(colors)) == len(paths)
+    assert names[:2] == ["λ2 (true)", "ε (threshold)"] and names[2] == "robot 0 estimate"
+    # no robot's colour is near the epsilon line's red
+    epsilon = np.array(colors[1])
+    assert all(np.abs(np.array(color) - epsilon).sum() > 120 for color in colors[2:])
+
+
+def test_packet_series_have_distinct_colours():
+    from swarmrt.viz.rerun_sink import SERIES_STYLES
+
+    packets = [style for path, style in SERIES_STYLES.items() if path.startswith("metrics/packets/")]
+    assert len(packets) == 3 and len({color for _, color, _ in packets}) == 3

@@ -5,7 +5,8 @@ Entity paths (what `RerunSink` logs, and what the views below show):
 | path | what |
 |---|---|
 | `world/arena`, `world/obstacles` | static walls and obstacles |
-| `world/robots` | one point per robot (body radius, id label); `world/robots/heading` its heading |
+| `world` | the world frame (x right, y up, angles counter-clockwise) drawn y up: a static Transform3D scale (1, -1, 1) |
+| `world/robots` | one point per robot (body radius); `world/robots/heading` its heading; `world/labels` the id labels |
 | `world/trails` | each robot's last few seconds of positions |
 | `world/links` | communication edges delivered this step, coloured by docs/method.md edge weight |
 | `world/commands` | commanded world-frame velocity (arrow = 1 s of travel) |
@@ -41,7 +42,9 @@ def main_timeline(clock: Clock) -> str:
 
 def build(clock: Clock = "sim") -> rrb.Blueprint:
     """The default blueprint of a run."""
-    arena = rrb.Spatial2DView(origin="/world", name="arena")
+    # Origin `/`, not `/world`: the y flip (world frame, y up -> screen, y down) is logged on `world`, and a
+    # view ignores its own origin's transform (Rerun ignores ViewCoordinates in 2D views, rerun issue #1387).
+    arena = rrb.Spatial2DView(origin="/", contents=["/world/**"], name="arena")
     events = rrb.TextLogView(origin="/events", name="events")
     lambda2 = rrb.TimeSeriesView(
         name="lambda2: true, epsilon, robot estimates",

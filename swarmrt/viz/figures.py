@@ -21,10 +21,9 @@ from scipy.spatial.distance import pdist, squareform
 from swarmrt.config import Config
 from swarmrt.control.connectivity import edge_weights
 from swarmrt.recorder import Frame
-from swarmrt.viz.scene import arena_outline, obstacle_outline, obstacles
+from swarmrt.viz.scene import arena_outline, obstacle_outline, obstacles, robot_colors
 from swarmrt.bodies.khepera import BODY_RADIUS
 
-_ROBOT_COLORMAP = matplotlib.colormaps["tab20"]
 _EDGE_COLORMAP = matplotlib.colormaps["viridis"]
 _DPI = 150
 
@@ -71,7 +70,7 @@ def trajectories_figure(
     edges.set_array(weights[first, second])
     axes.add_collection(edges)
     figure.colorbar(edges, ax=axes, shrink=0.6, label="edge weight")
-    colors = _ROBOT_COLORMAP(np.asarray(ids) % _ROBOT_COLORMAP.N)
+    colors = robot_colors(ids) / 255.0
     radius = config.metrics.sensing_radius
     for column, (robot, color) in enumerate(zip(ids, colors)):
         path = positions[:, column]

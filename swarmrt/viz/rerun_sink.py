@@ -36,7 +36,7 @@ from swarmrt.control.connectivity import edge_weights
 from swarmrt.recorder import Frame
 from swarmrt.viz import blueprint
 from swarmrt.viz.blueprint import Clock
-from swarmrt.viz.scene import arena_outline, command_rows, obstacle_outline, obstacles, world_velocities
+from swarmrt.viz.scene import EPSILON_COLOR, arena_outline, command_rows, obstacle_outline, obstacles, robot_colors, world_velocities
 from swarmrt.bodies.khepera import BODY_RADIUS
 
 APPLICATION_ID = "swarmrt"
@@ -44,7 +44,21 @@ CLOSE_TIMEOUT = 10.0  # s: the longest a closing sink waits for its data to leav
 MIN_FLUSH_WALL = 1.0  # s of wall time between flushes, whatever the run's clock says
 WALL_COLOR = (200, 200, 200)
 _EDGE_COLORMAP = matplotlib.colormaps["viridis"]
-_ROBOT_COLORMAP = matplotlib.colormaps["tab20"]
+LABEL_COLOR = (30, 30, 30)
+LABEL_BELOW = 1.6 * BODY_RADIUS  # m from a robot's centre down to its label's anchor  # robot id labels: dark text, readable on the viewer's pale label box
+# World frame (x right, y up) to the 2D view's screen frame (y down): logged on `world`, under the
+# view's origin `/` (a view ignores its own origin's transform), so the data keep world coordinates.
+WORLD_TO_SCREEN = rr.Transform3D(scale=[1.0, -1.0, 1.0])
+# Swarm metrics' series in the time-series panels: (name in the legend, colour, line width).
+# Series sharing a panel have distinct colours; robot series take their robot's colour (no reds).
+SERIES_STYLES = {
+    "metrics/lambda2": ("λ2 (true)", (0, 0, 0), 2.5),
+    "metrics/epsilon": ("ε (threshold)", EPSILON_COLOR, 2.0),
+    "metrics/min_distance": ("min pairwise distance", (0, 0, 0), 2.0),
+    "metrics/packets/delivered_per_s": ("delivered", (44, 160, 44), 2.0),
+    "metrics/packets/dropped_per_s": ("dropped (loss)", (255, 127, 14), 2.0),
+    "metrics/packets/rejected_per_s": ("rejected", EPSILON_COLOR, 2.0),
+}
 
 
 def open_recording(
@@ -127,6 +141,7 @@ class RerunSink:
         self._texts: defaultdict[str, list[tuple[float, str]]] = defaultdict(list)
         self._last_text: dict[str, str] = {}
         self._paths: dict[tuple[int | None, str], str] = {}
+        self._styled: set[str] = set()
         self._flush_due: float | None = None
         self._flushed_at = wallclock.monotonic()
         if scene:
@@ -149,6 +164,8 @@ class RerunSink:
             path = paths.get((robot, name))
             if path is None:
                 path = paths[(robot, name)] = f"metrics/{name}" if robot is None else f"robot_metrics/{name}/{robot}"
+                if not isinstance(value, str):
+                    self._style_series(path, robot, name)
             if isinstance(value, str):
                 if self._last_text.get(path) != value:  # a state: log its changes only
                     self._last_text[path] = value
@@ -156,8 +173,23 @@ class RerunSink:
             else:
                 self._scalars[path].append((time, float(value)))
         if robot is None and self.epsilon is not None and "lambda2" in values:
+            self._style_series("metrics/epsilon", None, "epsilon")
             self._scalars["metrics/epsilon"].append((time, self.epsilon))
         self._maybe_flush(time)
+
+    def _style_series(self, path: str, robot: int | None, name: str) -> None:
+        """Static legend name, colour and width of a scalar series, once, when it first appears."""
+        if path in self._styled:
+            return
+        self._styled.add(path)
+        if robot is None:
+            if path not in SERIES_STYLES:
+                return
+            label, color, width = SERIES_STYLES[path]
+        else:
+            label = f"robot {robot} estimate" if name == "lambda2_estimate" else f"robot {robot}"
+            color, width = robot_colors([robot])[0], 1.0
+        self.recording.log(path, rr.SeriesLines(names=label, colors=color, widths=width), static=True)
 
     def event(self, time: float, robot: int | None, text: str) -> None:
         who = "swarm" if robot is None else f"robot {robot}"
@@ -218,6 +250,7 @@ class RerunSink:
             self.recording.set_time("sim_time", duration=time)
 
     def _log_scene(self, config: Config) -> None:
+        self.recording.log("world", WORLD_TO_SCREEN, static=True)
         arena = arena_outline(config.world)
         if arena is not None:
             self.recording.log("world/arena", rr.LineStrips2D([arena], colors=[WALL_COLOR]), static=True)
@@ -232,10 +265,12 @@ class RerunSink:
         self._row_of = np.zeros(max(ids) + 1, dtype=np.int64)
         self._row_of[ids] = np.arange(len(ids))
         self._trail_history = None
-        colors = _ROBOT_COLORMAP(np.asarray(ids) % _ROBOT_COLORMAP.N, bytes=True)
+        colors = robot_colors(ids)
+        self.recording.log("world/robots", rr.Points2D.from_fields(radii=np.full(len(ids), BODY_RADIUS), colors=colors), static=True)
+        # The id labels are their own entity, dark, just below each disc (a label takes its point's colour).
         self.recording.log(
-            "world/robots",
-            rr.Points2D.from_fields(radii=np.full(len(ids), BODY_RADIUS), colors=colors, labels=[str(i) for i in ids], show_labels=True),
+            "world/labels",
+            rr.Points2D.from_fields(radii=np.zeros(len(ids)), colors=[LABEL_COLOR], labels=[str(i) for i in ids], show_labels=True),
             static=True,
         )
         self.recording.log("world/trails", rr.LineStrips2D.from_fields(colors=colors, radii=0.01), static=True)
@@ -283,6 +318,7 @@ class RerunSink:
         headings = BODY_RADIUS * np.column_stack((np.cos(poses[:, 2]), np.sin(poses[:, 2])))
         send = self.recording.send_columns
         send("world/robots", indexes, rr.Points2D.columns(positions=positions).partition(robots))
+        send("world/labels", indexes, rr.Points2D.columns(positions=positions - (0.0, LABEL_BELOW)).partition(robots))
         send("world/robots/heading", indexes, rr.Arrows2D.columns(origins=positions, vectors=headings).partition(robots))
         send("world/commands", indexes, rr.Arrows2D.columns(origins=positions, vectors=velocities).partition(robots))
         send("world/trails", indexes, rr.LineStrips2D.columns(strips=self._trails(track[:, :, :2])).partition(robots))

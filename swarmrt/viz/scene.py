@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from typing import Mapping
 
+import matplotlib
 import numpy as np
 import shapely
 from shapely import affinity
@@ -16,6 +17,17 @@ from swarmrt.commands import Command, Velocity, Wheels
 from swarmrt.config import Circle, Rectangle, WorldConfig
 
 _CIRCLE_SEGMENTS = 16  # per quarter circle, for drawing circular obstacles
+
+# Robot colours (RGBA, 0-255), the same in the Rerun views and the PNG figures: matplotlib's tab20
+# without its two reds, which are kept for the epsilon line (no robot's series looks like it).
+ROBOT_PALETTE = np.delete(np.array(matplotlib.colormaps["tab20"].colors), [6, 7], axis=0)
+EPSILON_COLOR = (214, 39, 40)  # tab:red
+
+
+def robot_colors(ids) -> np.ndarray:
+    """(N, 4) uint8 RGBA colour of each robot id (ROBOT_PALETTE, cycled)."""
+    rgb = ROBOT_PALETTE[np.asarray(ids, dtype=np.int64) % len(ROBOT_PALETTE)]
+    return np.column_stack((np.rint(rgb * 255), np.full(len(rgb), 255))).astype(np.uint8)
 
 
 def obstacles(world: WorldConfig) -> list[Rectangle | Circle]:
