@@ -301,7 +301,7 @@ def test_a_script_error_stops_its_robot_only_and_is_said_once_with_the_time_it_h
     assert len(launch.recorder.series("alive", 0)[0]) >= 15  # the others went on
     err = capfd.readouterr().err
     assert err.count("script error") == 1
-    assert all(f"robot {i} says hello" in err for i in range(3))  # a robot's print reaches the launcher's stderr
+    assert all(f"robot {i} says hello" in err for i in range(3)), err  # a robot's print reaches the launcher's stderr
 
 
 class RecordingBody:

@@ -69,7 +69,8 @@ def _child(argv: list[str], env: dict[str, str], control: tuple[int, int]) -> No
         os.close(devnull)
         sys.stdin = open(os.devnull)
         # What a robot's script prints goes to the launcher's stderr; the services' own stdout is not news.
-        sys.stdout = sys.stderr if argv[:1] == ["robot"] else open(os.devnull, "w")
+        # Line-buffered: each line one write, so that the lines of many robots do not interleave.
+        sys.stdout = open(os.dup(2), "w", buffering=1) if argv[:1] == ["robot"] else open(os.devnull, "w")
         for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGCHLD):
             signal.signal(signum, signal.SIG_DFL)
         signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)  # a stop sent meanwhile ends the child now
@@ -86,6 +87,7 @@ def _child(argv: list[str], env: dict[str, str], control: tuple[int, int]) -> No
         traceback.print_exc()
     finally:
         try:
+            sys.stdout.flush()
             sys.stderr.flush()
         finally:
             os._exit(code)
