@@ -47,13 +47,22 @@ def start_viewers(args: argparse.Namespace) -> list[str]:
     """Spawn the viewers --viewer / --web ask for (detached: they stay open after the run); their gRPC urls."""
     from swarmrt.viz.processes import serve_web_viewer, spawn_viewer
 
+    if args.viewer and not native_viewer_can_open():
+        raise ConfigError("--viewer: no display for the native viewer (DISPLAY and WAYLAND_DISPLAY are unset); "
+                          "use --web (a browser viewer on 127.0.0.1) or --rrd FILE instead")
     grpc_urls = []
     if args.viewer:
-        process, url = spawn_viewer()
+        try:
+            process, url = spawn_viewer()
+        except (RuntimeError, TimeoutError, OSError) as error:
+            raise ConfigError(f"--viewer: the native Rerun viewer did not start ({error}); use --web or --rrd FILE instead") from None
         grpc_urls.append(url)
         print(f"rerun viewer: pid {process.pid}, listening on {url}")
     if args.web:
-        process, url, address = serve_web_viewer()
+        try:
+            process, url, address = serve_web_viewer()
+        except (RuntimeError, TimeoutError, OSError) as error:
+            raise ConfigError(f"--web: the Rerun web viewer did not start ({error}); use --rrd FILE instead") from None
         grpc_urls.append(url)
         print(f"rerun web viewer: {address}  (pid {process.pid}; stop it with `kill {process.pid}`)")
     return grpc_urls
@@ -107,11 +116,14 @@ def cmd_view(args: argparse.Namespace) -> int:
         return open_in_viewer(args.rrd, web_port=args.web_port)
     except ValueError as error:
         raise ConfigError(str(error)) from None
+    except (RuntimeError, TimeoutError) as error:  # the viewer died at start (e.g. the web port is taken)
+        raise ConfigError(f"{args.rrd}: the Rerun viewer did not start: {error}") from None
 
 
 def add_commands(commands: argparse._SubParsersAction) -> None:
     """Register `swarmrt view FILE.rrd`."""
     view = commands.add_parser("view", help="open a saved recording (.rrd) in the Rerun viewer")
     view.add_argument("rrd", type=Path, help="the .rrd file (e.g. OUT/recording.rrd of `swarmrt sim --out OUT`)")
-    view.add_argument("--web-port", type=int, metavar="PORT", help="serve it to a browser at http://127.0.0.1:PORT instead")
+    view.add_argument("--web-port", type=int, metavar="PORT", help="serve it to a browser on 127.0.0.1:PORT instead; prints the address that opens the recording "
+                           "(http://127.0.0.1:PORT/?url=...); Ctrl-C or SIGTERM stops it")
     view.set_defaults(handler=cmd_view)

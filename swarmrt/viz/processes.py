@@ -198,12 +198,34 @@ def serve_web_viewer(grpc_port: int | None = None, web_port: int | None = None) 
 def open_in_viewer(rrd: str | Path, *, web_port: int | None = None) -> int:
     """Show a saved recording, in the foreground, until the viewer closes; returns its exit status.
 
-    With `web_port` the file is served to a browser at http://127.0.0.1:web_port instead
-    of opening the native viewer.
+    With `web_port` the file is served to a browser on 127.0.0.1:web_port instead of opening
+    the native viewer, and the address that opens the recording (with its `?url=`) is printed.
+    SIGTERM, like Ctrl-C, stops the viewer before this returns (130 or 143).
     """
     path = Path(rrd)
     if not path.is_file():
         raise ValueError(f"rrd: no such recording file: {path}")
+    grpc_port = free_port()
     web = [] if web_port is None else ["--serve-web", "--web-viewer-port", str(web_port)]
-    command = [rerun_executable(), "--bind", LOOPBACK, "--port", str(free_port()), *web, str(path)]
-    return subprocess.call(command, env=rerun_environment())
+    command = [rerun_executable(), "--bind", LOOPBACK, "--port", str(grpc_port), *web, str(path)]
+
+    def terminated(signum: int, frame: object) -> None:
+        raise _Terminated
+
+    previous = signal.signal(signal.SIGTERM, terminated)
+    process = subprocess.Popen(command, env=rerun_environment(), stdin=subprocess.DEVNULL)
+    try:
+        if web_port is not None:
+            _wait_for_port(process, web_port)
+            print(f"rerun web viewer: open http://{LOOPBACK}:{web_port}/?url={quote(grpc_url(grpc_port), safe='')}  "
+                  "(Ctrl-C stops it)", flush=True)
+        return process.wait()
+    except _Terminated:
+        return 128 + signal.SIGTERM
+    finally:
+        stop(process)
+        signal.signal(signal.SIGTERM, previous)
+
+
+class _Terminated(Exception):
+    """SIGTERM reached `open_in_viewer`."""
