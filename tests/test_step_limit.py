@@ -90,3 +90,23 @@ def test_a_destroy_that_raises_is_said_and_counted_as_a_steps_error_is(tmp_path,
     assert sim.summary_["failed_robots"] == [1] and sim.summary_["script_errors"] == 1
     [(when, robot, text)] = sim.recorder.events
     assert (when, robot) == (1.0, 1) and text.splitlines()[-1] == "RuntimeError: cannot let go"
+
+
+def test_init_runs_before_the_first_inbox_so_its_listeners_hear_every_message(tmp_path):
+    # With random clock phases a robot stepping late in the first period already has the
+    # step-0 packets of the robots that stepped before it; Buzz runs init before any of them.
+    path = tmp_path / "hello.py"
+    path.write_text(textwrap.dedent("""
+        def init(robot):
+            robot.heard = set()
+            robot.neighbors.listen("hello", lambda topic, value, sender: robot.heard.add(sender))
+
+        def step(robot):
+            if robot.step_count == 0:
+                robot.neighbors.broadcast("hello", robot.id)
+            robot.log("heard", len(robot.heard))
+    """))
+    tree = {"run": {"robots": 4, "duration": 0.5, "clock_phase": "random", "seed": 4}, "world": {"arena": [1.0, 1.0]}}
+    sim = LockstepSim(Script.load(path), validate(tree), Recorder(events_to=None))
+    sim.run(progress=False)
+    assert [sim.recorder.series("heard", robot)[1][-1] for robot in range(4)] == [3, 3, 3, 3]

@@ -6,7 +6,8 @@ Every control step the host (a driver) calls::
 
 and the runtime (1) processes every packet delivered since the last step,
 (2) reads the sensors, (3) runs the script's step(robot), (4) emits one packet
-from its out-queue, (5) emits one actuator command. The runtime is pure: no
+from its out-queue, (5) emits one actuator command; at the first step the
+script's init(robot) runs before (1), as Buzz's does. The runtime is pure: no
 clock, no I/O, no shared state with other robots.
 """
 
@@ -102,11 +103,11 @@ class RobotRuntime:
             return None, STOP
         try:
             with self._limit:
-                self._process(inbox)
                 self.sensors = sensors
-                if not self._started:
+                if not self._started:  # before any message is handled, as Buzz: its listeners and rules hear them all
                     self._started = True
                     self._call("init")
+                self._process(inbox)
                 self._call("step")
                 # Inside: what the script made (a swarm id, a key) goes out here and may fail its robot.
                 self.swarms.tick()
