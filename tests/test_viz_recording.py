@@ -256,3 +256,18 @@ def test_packet_series_have_distinct_colours():
 
     packets = [style for path, style in SERIES_STYLES.items() if path.startswith("metrics/packets/")]
     assert len(packets) == 3 and len({color for _, color, _ in packets}) == 3
+
+
+def test_panels_follow_the_metrics_the_script_logs():
+    from swarmrt.bundled import SCRIPTS
+    from swarmrt.viz.blueprint import OTHER_ROBOT_METRICS, ROBOT_METRIC_VIEWS, build, script_metric_names
+
+    walk = script_metric_names(SCRIPTS.path("random_walk").read_text())
+    assert walk == {"neighbors", "crowd_heard"}
+    names = [view.name for view in _views(build("sim", walk))]
+    assert OTHER_ROBOT_METRICS in names and not set(ROBOT_METRIC_VIEWS.values()) & set(names)
+    gossip = [view for view in _views(build("sim", script_metric_names(SCRIPTS.path("gossip").read_text())))]
+    assert {view.name for view in gossip} >= {ROBOT_METRIC_VIEWS["known_keys"], ROBOT_METRIC_VIEWS["mean_age"]}
+    assert OTHER_ROBOT_METRICS not in {view.name for view in gossip}  # gossip logs nothing else
+    unknown = {view.name for view in _views(build("wall"))}  # a live launcher does not know: every panel
+    assert set(ROBOT_METRIC_VIEWS.values()) | {OTHER_ROBOT_METRICS} <= unknown

@@ -18,7 +18,8 @@ Entity paths (what `RerunSink` logs, and what the views below show):
 
 from __future__ import annotations
 
-from typing import Literal
+import re
+from typing import Collection, Literal
 
 import rerun.blueprint as rrb
 
@@ -35,13 +36,27 @@ ROBOT_METRIC_VIEWS = {
 }
 
 
+OTHER_ROBOT_METRICS = "the script's own per-robot metrics (robot.log)"
+_LOG_CALL = re.compile(r"""\.log\(\s*(?:name\s*=\s*)?["']([^"']+)["']""")
+
+
+def script_metric_names(source: str) -> set[str]:
+    """The metric names a script's source passes to `robot.log` as string literals (for the panels to show)."""
+    return set(_LOG_CALL.findall(source))
+
+
 def main_timeline(clock: Clock) -> str:
     """The timeline the time panel starts on: simulated time (lockstep) or wall time (live)."""
     return "sim_time" if clock == "sim" else "wall_time"
 
 
-def build(clock: Clock = "sim") -> rrb.Blueprint:
-    """The default blueprint of a run."""
+def build(clock: Clock = "sim", robot_metrics: Collection[str] | None = None) -> rrb.Blueprint:
+    """The default blueprint of a run.
+
+    `robot_metrics`: the names the script logs (`script_metric_names`), when known; a dedicated
+    per-robot panel (ROBOT_METRIC_VIEWS) is shown only for those, all of them when unknown. One more
+    panel shows every other per-robot metric, so a script's own metrics always have a place.
+    """
     # Origin `/`, not `/world`: the y flip (world frame, y up -> screen, y down) is logged on `world`, and a
     # view ignores its own origin's transform (Rerun ignores ViewCoordinates in 2D views, rerun issue #1387).
     arena = rrb.Spatial2DView(origin="/", contents=["/world/**"], name="arena")
@@ -52,7 +67,13 @@ def build(clock: Clock = "sim") -> rrb.Blueprint:
     )
     distance = rrb.TimeSeriesView(origin="/metrics/min_distance", name="minimum pairwise distance (m)")
     packets = rrb.TimeSeriesView(origin="/metrics/packets", name="packets per second")
-    per_robot = [rrb.TimeSeriesView(origin=f"/robot_metrics/{name}", name=title) for name, title in ROBOT_METRIC_VIEWS.items()]
+    dedicated = [name for name in ROBOT_METRIC_VIEWS if robot_metrics is None or name in robot_metrics]
+    per_robot = [rrb.TimeSeriesView(origin=f"/robot_metrics/{name}", name=ROBOT_METRIC_VIEWS[name]) for name in dedicated]
+    shown = ["lambda2_estimate", *dedicated]
+    if robot_metrics is None or set(robot_metrics) - set(shown):
+        per_robot.append(rrb.TimeSeriesView(
+            origin="/robot_metrics", name=OTHER_ROBOT_METRICS,
+            contents=["+ /robot_metrics/**", *(f"- /robot_metrics/{name}/**" for name in shown)]))
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(arena, events, row_shares=[3, 1]),

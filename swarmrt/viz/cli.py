@@ -81,6 +81,7 @@ def sinks_from_args(
     Without --viewer/--rrd/--web, a run with --out on a machine without a display saves
     OUT/recording.rrd. Spawned viewers are detached: they stay open after the run.
     """
+    from swarmrt.viz.blueprint import script_metric_names
     from swarmrt.viz.figures import RunFigures
     from swarmrt.viz.rerun_sink import RerunSink, open_recording
 
@@ -89,7 +90,12 @@ def sinks_from_args(
     grpc_urls = start_viewers(args)
     sinks: list[Sink] = []
     if rrd is not None or grpc_urls:
-        recording = open_recording(recording_id or uuid.uuid4().hex, rrd=rrd, grpc_urls=grpc_urls, name=recording_name, clock=clock)
+        try:
+            robot_metrics = script_metric_names(Path(args.script).read_text())
+        except (AttributeError, TypeError, OSError):  # no script file to read: every panel
+            robot_metrics = None
+        recording = open_recording(recording_id or uuid.uuid4().hex, rrd=rrd, grpc_urls=grpc_urls, name=recording_name,
+                                   clock=clock, robot_metrics=robot_metrics)
         sinks.append(RerunSink(recording, config, clock=clock))
         if rrd is not None:
             print(f"rerun recording: {rrd}  (open it with `swarmrt view {rrd}`)")

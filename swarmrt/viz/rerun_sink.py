@@ -25,7 +25,7 @@ import sys
 import time as wallclock
 from collections import defaultdict
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Collection, Mapping, Sequence
 
 import matplotlib
 import numpy as np
@@ -70,12 +70,13 @@ def open_recording(
     name: str | None = None,
     clock: Clock = "sim",
     send_blueprint: bool = True,
+    robot_metrics: Collection[str] | None = None,
 ) -> rr.RecordingStream:
     """A recording stream that saves to `rrd` and/or streams to the gRPC servers at `grpc_urls`.
 
     Processes that pass the same `application_id` and `recording_id` write into one
     recording. Only one of them (the world or the lockstep driver) should send the
-    blueprint and the `name`.
+    blueprint and the `name`. `robot_metrics`: the names the script logs, when known (`blueprint.build`).
     """
     if rrd is None and not grpc_urls:
         raise ValueError("open_recording needs rrd or grpc_urls (somewhere to send the recording)")
@@ -85,7 +86,7 @@ def open_recording(
         Path(rrd).parent.mkdir(parents=True, exist_ok=True)
         sinks.append(rr.FileSink(str(rrd)))
     sinks.extend(rr.GrpcSink(url) for url in grpc_urls)
-    recording.set_sinks(*sinks, default_blueprint=blueprint.build(clock) if send_blueprint else None)
+    recording.set_sinks(*sinks, default_blueprint=blueprint.build(clock, robot_metrics) if send_blueprint else None)
     if name is not None:
         recording.send_recording_name(name)
     return recording
@@ -187,7 +188,12 @@ class RerunSink:
                 return
             label, color, width = SERIES_STYLES[path]
         else:
-            label = f"robot {robot} estimate" if name == "lambda2_estimate" else f"robot {robot}"
+            if name == "lambda2_estimate":
+                label = f"robot {robot} estimate"
+            elif name in blueprint.ROBOT_METRIC_VIEWS:  # its own panel
+                label = f"robot {robot}"
+            else:  # shares the panel of the script's own metrics
+                label = f"{name}, robot {robot}"
             color, width = robot_colors([robot])[0], 1.0
         self.recording.log(path, rr.SeriesLines(names=label, colors=color, widths=width), static=True)
 
