@@ -110,3 +110,23 @@ def test_init_runs_before_the_first_inbox_so_its_listeners_hear_every_message(tm
     sim = LockstepSim(Script.load(path), validate(tree), Recorder(events_to=None))
     sim.run(progress=False)
     assert [sim.recorder.series("heard", robot)[1][-1] for robot in range(4)] == [3, 3, 3, 3]
+
+
+@pytest.mark.parametrize(("call", "message"), [
+    ("robot.neighbors.listen(5, print)", "listen: a topic is a str"),
+    ("robot.neighbors.listen('t', 5)", "listen: expected a function, got int 5"),
+    ("robot.stigmergy(1).onconflict(5)", "onconflict: expected a function"),
+    ("robot.stigmergy(1).onconflictlost(None)", "onconflictlost: expected a function"),
+    ("robot.swarm(1).exec(5)", "swarm.exec: expected a function"),
+    ("robot.set_velocity('a', 0)", "vx must be a number, got str 'a'"),
+    ("robot.set_wheels('0.1', 0.1)", "left must be a number, got str '0.1'"),
+    ("robot.set_wheels(True, 0.1)", "left must be a number, got bool True"),
+])
+def test_a_bad_argument_fails_at_the_call_that_took_it(tmp_path, call, message):
+    sim = run(tmp_path, f"""
+        def step(robot):
+            if robot.id == 0:
+                {call}
+    """)
+    assert sim.summary_["failed_robots"] == [0]
+    assert sim.recorder.events[0][2].splitlines()[-1] == f"TypeError: {message}" or message in sim.recorder.events[0][2]

@@ -39,3 +39,9 @@ class Host(Protocol):
     def next_query_serial(self) -> int:
         """A number this robot has not given a query before."""
         ...
+
+
+def check_callable(call: str, function: Any) -> None:
+    """TypeError at registration, naming the script's call, rather than at the first message it should handle."""
+    if not callable(function):
+        raise TypeError(f"{call}: expected a function, got {type(function).__name__} {function!r}")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any, Callable, Iterator, NamedTuple
 
-from swarmrt.runtime.host import Host
+from swarmrt.runtime.host import Host, check_callable
 from swarmrt.runtime.messages import Broadcast, freeze
 
 
@@ -85,6 +85,9 @@ class Neighbors(NeighborSet):
 
     def listen(self, topic: str, function: Callable[[str, Any, int], None]) -> None:
         """Call function(topic, value, sender_id) for each broadcast on `topic` received from now on."""
+        if not isinstance(topic, str):
+            raise TypeError(f"listen: a topic is a str, as broadcast sends it; got {type(topic).__name__}")
+        check_callable("listen", function)
         self._listeners[topic] = function
 
     def ignore(self, topic: str) -> None:

@@ -14,6 +14,7 @@ clock, no I/O, no shared state with other robots.
 from __future__ import annotations
 
 import math
+import numbers
 import traceback
 from collections import Counter
 from collections.abc import Sequence
@@ -274,6 +275,8 @@ def _own_tables(value: Any) -> Any:
 
 
 def _finite(name: str, value: float) -> float:
+    if not isinstance(value, numbers.Real) or isinstance(value, bool):  # "0.1" and True are not speeds
+        raise TypeError(f"{name} must be a number, got {type(value).__name__} {value!r}")
     number = float(value)
     if not math.isfinite(number):
         raise ValueError(f"{name} must be a finite number, got {value!r}")

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from typing import Any, Callable, Iterator, NamedTuple
 
 from swarmrt.runtime import speedups
-from swarmrt.runtime.host import Host
+from swarmrt.runtime.host import Host, check_callable
 from swarmrt.runtime.messages import MAX_TIMESTAMP, Entry, Message, PutRun, StigPut, StigQuery, freeze
 
 _new_tuple = tuple.__new__  # a named tuple from a tuple of exactly its fields
@@ -173,10 +173,12 @@ class VirtualStigmergy:
 
     def onconflict(self, function: ConflictRule) -> None:
         """Install f(key, local, remote) -> the winning Entry, for entries of equal timestamp."""
+        check_callable("onconflict", function)
         self._on_conflict = function
 
     def onconflictlost(self, function: Callable[[int | str, Entry], None]) -> None:
         """Install f(key, lost_local), called when this robot's own entry loses a conflict."""
+        check_callable("onconflictlost", function)
         self._on_conflict_lost = function
 
     # -- gossip handlers (called by the runtime for each received message) ---

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
-from swarmrt.runtime.host import Host
+from swarmrt.runtime.host import Host, check_callable
 from swarmrt.runtime.messages import SwarmJoin, SwarmLeave, SwarmList
 
 LIST_EVERY = 10
@@ -38,6 +38,7 @@ class Swarm:
 
     def exec(self, function: Callable[[], Any]) -> Any:
         """Run function() if this robot is a member; inside it, neighbors.kin() means this swarm."""
+        check_callable("swarm.exec", function)
         if not self.in_swarm():
             return None
         self._registry.executing.append(self.id)
