@@ -347,6 +347,7 @@ class Launch:
         """The collector (with `rrd`) and the launcher's own sink; the children get their urls in `command`."""
         if self.recording_id is None:
             return
+        from swarmrt.viz.blueprint import script_metric_names
         from swarmrt.viz.rerun_sink import RerunSink, open_recording  # rerun: ~1 s to import, only when recording
 
         urls = list(self.viewer_urls)
@@ -355,7 +356,8 @@ class Launch:
             urls.insert(0, self.collector.url)
         self._recording_urls = urls
         # The launcher observes the ground truth (observer.py), so its share holds the scene and the blueprint.
-        recording = open_recording(self.recording_id, grpc_urls=self._recording_urls, clock="wall", send_blueprint=True)
+        recording = open_recording(self.recording_id, grpc_urls=self._recording_urls, clock="wall", send_blueprint=True,
+                                   robot_metrics=script_metric_names(self.script.read_text()))  # the panels its robots fill
         self._rerun = _Shared(RerunSink(recording, self.config, clock="wall", scene=True))
         self.observer.sink = self._rerun  # the observer logs from its own thread
 
