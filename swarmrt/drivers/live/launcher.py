@@ -531,7 +531,7 @@ class Launch:
                 name = child.role if child.robot is None else f"robot {child.robot}"
                 raise LaunchError(f"the {name} process exited with status {code}")
             self.exited_robots[child.robot] = code
-            self._event(child.robot, f"robot process exited with status {code}")
+            self._event(child.robot, f"robot process ended before the run did, with status {code}: its robot stopped, the others go on")
 
     def _over(self) -> bool:
         """True from the last control slot of the run on."""
