@@ -85,6 +85,7 @@ def _role_rules(user: str, keys: Keys, robots: int) -> list[dict[str, Any]]:
             _rule(f"{user}-query", ["query"], [keys.start]),
             # A real robot's process holds its robot still while the hub is gone (robot_process).
             _rule(f"{user}-hub", ["declare_liveliness_subscriber", "liveliness_query"], [keys.of("alive", HUB)]),
+            _rule(f"{user}-hub-token", ["liveliness_token"], [keys.of("alive", HUB)], flow="egress"),
         ]
     if user.startswith("world"):
         return [
@@ -103,6 +104,7 @@ def _role_rules(user: str, keys: Keys, robots: int) -> list[dict[str, Any]]:
         everything = [f"{keys.prefix}/**"]
         return [
             _rule(f"{user}-watch", ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"], everything),
+            _rule(f"{user}-tokens", ["liveliness_token"], everything, flow="egress"),
             _rule(f"{user}-start", ["declare_queryable", "reply"], [keys.start]),
         ]
     if user.startswith("robot") and user[5:].isdigit():
@@ -118,7 +120,10 @@ def access_control(usernames: list[str], swarm: str, robots: int, certificates: 
     certificate's common name is the user name too (`swarmrt keys` names them so).
     """
     keys = Keys(swarm)
-    rules = [_rule("hub-out", ALL_MESSAGES, [f"{keys.prefix}/**"], flow="egress")]
+    # What the hub sends is what each may subscribe to, except liveliness tokens: a client that comes
+    # in as a Zenoh router is sent every token of the routing table, whatever it subscribed, so those
+    # leave the hub only to the roles that may watch them (_role_rules).
+    rules = [_rule("hub-out", [m for m in ALL_MESSAGES if m != "liveliness_token"], [f"{keys.prefix}/**"], flow="egress")]
     subjects = [{"id": "everyone", "usernames": list(usernames)}]
     policies = [{"id": "hub-out", "rules": ["hub-out"], "subjects": ["everyone"]}]
     for user in usernames:
