@@ -229,10 +229,29 @@ def test_a_robot_may_watch_the_hubs_liveliness_and_no_other_robots(keys):
                                     tls=client_tls(keys.role("robot1")))) as robot1, \
             zenoh.open(zenoh_config("client", connect=[endpoint], credentials=login(keys, "robot0"),
                                     tls=client_tls(keys.role("robot0")))) as robot0:
-        robot1.liveliness().declare_token(KEYS.of("alive", 1))
+        token = robot1.liveliness().declare_token(KEYS.of("alive", 1))  # kept: a dropped token is undeclared
         seen: set[str] = set()
         for key in (KEYS.of("alive", "hub"), KEYS.of("alive")):  # its right, and more than its right
             robot0.liveliness().declare_subscriber(key, lambda sample: seen.add(str(sample.key_expr)), history=True)
         assert wait_for(lambda: seen, timeout=10)
         time.sleep(0.5)  # anything else the hub would let through has come by now
+        token.undeclare()
     assert seen == {KEYS.of("alive", "hub")}
+
+
+def test_a_client_that_comes_in_as_a_router_is_sent_only_the_tokens_its_role_may_watch(keys):
+    with tls_hub(keys, mutual=False) as (endpoint, hub), \
+            zenoh.open(zenoh_config("client", connect=[endpoint], credentials=login(keys, "robot1"),
+                                    tls=client_tls(keys.role("robot1")))) as robot1:
+        token = robot1.liveliness().declare_token(KEYS.of("alive", 1))  # kept: a dropped token is undeclared
+        # It listens on loopback: a router with no endpoint of its own would take Zenoh's default, all interfaces.
+        as_router = zenoh_config("router", listen=[f"tcp/127.0.0.1:{free_loopback_port()}"], connect=[endpoint],
+                                 credentials=login(keys, "robot0"), tls=client_tls(keys.role("robot0")))
+        with zenoh.open(as_router) as robot0:
+            seen: set[str] = set()
+            robot0.liveliness().declare_subscriber(f"{KEYS.prefix}/alive/**", lambda sample: seen.add(str(sample.key_expr)),
+                                                   history=True)
+            # Absence can only be waited for: robot 1's token came within a second before the fix.
+            assert not wait_for(lambda: KEYS.of("alive", 1) in seen, timeout=3)
+        token.undeclare()
+    assert seen <= {KEYS.of("alive", "hub")}
