@@ -234,7 +234,7 @@ def test_a_stopped_launch_ends_every_process_and_still_writes_the_summary(tmp_pa
         if launcher.poll() is None:
             os.killpg(launcher.pid, signal.SIGKILL)
             launcher.wait()
-    assert launcher.returncode == 130, err
+    assert launcher.returncode == 128 + stop, err  # 130 after Ctrl-C, 143 after SIGTERM
     summary = json.loads((out / "summary.json").read_text())
     assert summary["live_interrupted"] is True and summary["live_robot_steps"] > 0
     # The time and steps it ran, not its 60 s duration's

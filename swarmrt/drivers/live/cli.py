@@ -270,7 +270,11 @@ def cmd_fake_khepera(args: argparse.Namespace) -> int:
     return 0
 
 
+_STOPPED_BY: list[int] = [signal.SIGINT]  # the signal that ended the launch, for its exit status
+
+
 def _interrupt(signum: int, frame: object) -> None:
+    _STOPPED_BY[0] = signum
     raise KeyboardInterrupt
 
 
@@ -324,7 +328,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
         gone = ", ".join(f"robot {robot} (status {code})" for robot, code in exited.items())
         print(f"swarmrt launch: note: robot processes ended before the run did: {gone}; their robots stopped, "
               "the others went on", file=sys.stderr)
-    return 130 if summary["live_interrupted"] else 0
+    return 128 + _STOPPED_BY[0] if summary["live_interrupted"] else 0  # 130 after Ctrl-C, 143 after SIGTERM, as a shell says
 
 
 # Deadline misses above this share of the steps, or late deliveries above this share of the
