@@ -357,8 +357,10 @@ def test_the_c_entry_reader_is_the_python_method(stored, asked, now):
         reader.entries.update({k: Entry("v" if k % 2 else e.value, *e[1:]) for k, e in stored.items()})
     answers = [(read_in_c.entry(key), read_in_python.entry(key)) for key in asked]
     assert all(c == p and type(c) is type(p) for c, p in answers)
-    with pytest.raises(TypeError):
-        read_in_c.entry([1])  # unhashable, as a dict lookup says
+    for key in ([1], 1.5, (1,), True):  # the keys a put refuses, refused alike on both paths
+        for reader in (read_in_c, read_in_python):
+            with pytest.raises(TypeError, match=f"stigmergy keys are int or str .*, got {type(key).__name__}"):
+                reader.entry(key)
 
 
 def test_a_stigmergy_reading_in_c_is_collected_with_its_robot():

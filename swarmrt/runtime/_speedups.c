@@ -642,6 +642,11 @@ static PyObject *entry_reader_call(PyObject *callable, PyObject *const *args, si
         PyErr_SetString(PyExc_TypeError, "entry(key) takes exactly one argument");
         return NULL;
     }
+    if (!PyLong_CheckExact(args[0]) && !PyUnicode_CheckExact(args[0])) { /* as stigmergy._check_key */
+        PyErr_Format(PyExc_TypeError, "stigmergy keys are int or str (what the radio carries), got %s",
+                     Py_TYPE(args[0])->tp_name);
+        return NULL;
+    }
     PyObject *entry = PyDict_GetItemWithError(reader->entries, args[0]); /* borrowed */
     if (entry == NULL) {
         if (PyErr_Occurred())

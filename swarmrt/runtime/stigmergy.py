@@ -146,6 +146,7 @@ class VirtualStigmergy:
 
     def entry(self, key: int | str) -> EntryInfo | None:
         """The full local entry with its age, without querying; None if unknown or removed."""
+        _check_key(key)
         entry = self.entries.get(key)
         if entry is None or entry[0] is None:
             return None
