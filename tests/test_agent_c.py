@@ -601,6 +601,13 @@ def shim(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return folder / "shim.so"
 
 
+def _exit_and_stderr(running: Agent, status: int) -> str:
+    """What the agent said on stderr, once it has exited with `status`."""
+    assert running.proc.wait(timeout=DEADLINE_S) == status
+    assert running.proc.stderr
+    return running.proc.stderr.read()
+
+
 def test_a_failed_session_nonce_is_reported_as_such_and_stops_the_wheels(
     build: Path, key_file: Path, shim: Path
 ) -> None:
@@ -613,9 +620,7 @@ def test_a_failed_session_nonce_is_reported_as_such_and_stops_the_wheels(
         host.drive_until(100.0, 100.0, moving)
         final = host.receive(DEADLINE_S, stopped)
         assert final is not None and p.Flags.IO_ERROR not in final.flags
-        assert running.proc.wait(timeout=DEADLINE_S) == 1
-        assert running.proc.stderr
-        stderr = running.proc.stderr.read()
+        stderr = _exit_and_stderr(running, 1)
         assert "no new session nonce from /dev/urandom" in stderr and "robot I/O" not in stderr, stderr
     finally:
         host.close()
@@ -625,9 +630,7 @@ def test_a_failed_session_nonce_is_reported_as_such_and_stops_the_wheels(
 def test_a_failed_ppoll_is_reported_as_such(build: Path, key_file: Path, shim: Path) -> None:
     running = Agent(build, key_file, env={**os.environ, "LD_PRELOAD": str(shim), "SHIM_FAIL": "ppoll"})
     try:
-        assert running.proc.wait(timeout=DEADLINE_S) == 1
-        assert running.proc.stderr
-        stderr = running.proc.stderr.read()
+        stderr = _exit_and_stderr(running, 1)
         assert "ppoll failed: Cannot allocate memory" in stderr and "robot I/O" not in stderr, stderr
     finally:
         running.stop()

@@ -52,12 +52,18 @@ def edge_weights(distances: np.ndarray, R: float) -> np.ndarray:
     distances = np.asarray(distances, dtype=float)
     if np.isnan(distances).any() or (distances < 0).any():
         raise ValueError("distances must be non-negative (np.inf allowed), got NaN or negative entries")
+    weights = _weights(distances, R)
+    if weights.ndim == 2 and weights.shape[0] == weights.shape[1]:
+        np.fill_diagonal(weights, 0.0)
+    return weights
+
+
+def _weights(distances: np.ndarray, R: float) -> np.ndarray:
+    """edge_weights without its checks: float distances, all >= 0 or np.inf, and a valid R."""
     weights = np.zeros_like(distances)
     linked = distances <= R
     # Only linked entries go through exp: far pairs would overflow it for nothing.
     weights[linked] = np.expm1((R * R - distances[linked] ** 2) ** 2 / _sigma(R))
-    if weights.ndim == 2 and weights.shape[0] == weights.shape[1]:
-        np.fill_diagonal(weights, 0.0)
     return weights
 
 
@@ -186,9 +192,7 @@ def pair_lambda2(pair_distances: np.ndarray, R: float) -> float:
     if n > 3 and n >= SPARSE_EIGEN_MIN_N:
         return fiedler_value(squareform(edge_weights(pair_distances, R)))
     _check_radius(R)
-    pairs = np.zeros(len(pair_distances))
-    linked = pair_distances <= R
-    pairs[linked] = np.expm1((R * R - pair_distances[linked] ** 2) ** 2 / _sigma(R))
+    pairs = _weights(pair_distances, R)
     i, j = pair_indices(n)
     weights = np.zeros((n, n))
     weights[i, j] = pairs

@@ -40,7 +40,7 @@ from tqdm import tqdm
 from swarmrt.config import Config
 from swarmrt.drivers.clocks import RobotClocks
 from swarmrt.drivers.collector import fewer_collections
-from swarmrt.drivers.lockstep_workers import RobotWorkers, StepResult, split_by_x, step_group
+from swarmrt.drivers.lockstep_workers import RobotWorkers, StepResult, close_group, split_by_x, step_group
 from swarmrt.link import LinkModel
 from swarmrt.metrics import SwarmMetrics
 from swarmrt.recorder import Frame, Packets, Recorder, run_summary
@@ -231,12 +231,7 @@ class LockstepSim:
             finally:
                 self._record_swarm()
                 self.wall_time += wallclock.perf_counter() - started
-                failed = []
-                for i, runtime in enumerate(self.runtimes):
-                    before = runtime.failure
-                    runtime.close()
-                    if runtime.failure is not None and before is None:
-                        failed.append((i, runtime.failure))
+                failed = close_group(self.runtimes)
                 if self._robot_workers is not None:
                     failed += self._robot_workers.finish()
                 for i, failure in failed:  # a destroy(robot) that raised, said as a step's error is

@@ -370,13 +370,7 @@ class _Worker:
             runtime.reset()
 
     def finish(self) -> list[tuple[int, str]]:
-        failed = []
-        for i, runtime in self.runtimes.items():
-            before = runtime.failure
-            runtime.close()
-            if runtime.failure is not None and before is None:
-                failed.append((i, runtime.failure))
-        return failed
+        return close_group(self.runtimes)
 
     def stats(self) -> list[tuple[int, dict[str, int]]]:
         return [(i, dict(runtime.stats)) for i, runtime in self.runtimes.items()]
@@ -400,6 +394,18 @@ def step_group(runtimes: Mapping[int, RobotRuntime] | Sequence[RobotRuntime], st
         packet, command = runtime.step(now, deliveries[start:end], sensed)
         results.append(StepResult(i, packet, command, runtime.failure, runtime.take_logs()))
     return results
+
+
+def close_group(runtimes: Mapping[int, RobotRuntime] | Sequence[RobotRuntime]) -> list[tuple[int, str]]:
+    """End of run for a group of robots (RobotRuntime.close: the script's destroy); (robot, traceback)
+    of each whose destroy failed, to be said as a step's failure is."""
+    failed = []
+    for i, runtime in runtimes.items() if isinstance(runtimes, Mapping) else enumerate(runtimes):
+        before = runtime.failure
+        runtime.close()
+        if runtime.failure is not None and before is None:
+            failed.append((i, runtime.failure))
+    return failed
 
 
 def _decoded(data: bytes) -> Packet | bytes:
