@@ -103,7 +103,8 @@ class Circle(_Section):
 class _WorldSection(_Section):
     """What every world kind has: positioning, the speed clamp, the start layout and the arena."""
 
-    positioning: bool = Field(True, description="bodies report their own pose to the script")
+    positioning: bool = Field(True, description="bodies report their own pose to the script; without it a world-frame "
+                                "set_velocity stops the robot, as on a real one without motion capture (counted: velocity_without_pose)")
     max_speed: float = Field(0.813, gt=0, description="speed clamp of set_velocity (m/s)")
     wheel_distance: float = Field(0.1054, gt=0, description="distance between the wheels (m)")
     layout: Literal["random", "explicit"] = Field("random", description='"random" (connected random starts) or "explicit" (`positions`)')

@@ -17,7 +17,7 @@ from typing import Mapping, Protocol, Sequence
 
 import numpy as np
 
-from swarmrt.commands import Command, Sensors, Velocity, Wheels, world_velocity
+from swarmrt.commands import STOP, Command, Sensors, Velocity, Wheels, world_velocity
 
 
 class World(Protocol):
@@ -33,7 +33,8 @@ class World(Protocol):
     def sensors(self, robot_id: int) -> Sensors: ...
 
     def metrics(self) -> dict[str, float]:
-        """Swarm-level counters the world keeps (e.g. "collisions"); may be empty."""
+        """Swarm-level counters the world keeps (e.g. "collisions"; "velocity_without_pose"
+        when positioning is off, see `CommandTable`); may be empty."""
         ...
 
 
@@ -56,13 +57,22 @@ class CommandTable:
     new one comes. A body-frame velocity is turned into the world frame with the
     heading at `update` time: re-rotating it as the robot turns would make a
     sideways command spin the robot at a rate set by the integration step.
+
+    Without positioning a robot does not know its heading in the arena, so a
+    world-frame velocity is executed as STOP and counted in `velocity_without_pose`
+    (one per command received), as the real robot's bridge does
+    (`link_velocity_without_pose`): a script that steers in the world frame without a
+    pose stops in simulation as it would on a Khepera IV without motion capture.
+    Wheels and body-frame velocities need no heading and are unaffected.
     """
 
-    def __init__(self, ids: Sequence[int]) -> None:
+    def __init__(self, ids: Sequence[int], positioning: bool) -> None:
         self._index = {robot_id: row for row, robot_id in enumerate(ids)}
+        self._positioning = positioning
         self.drives_wheels = np.ones(len(ids), dtype=bool)
         self.wheels = np.zeros((len(ids), 2))
         self.velocity = np.zeros((len(ids), 2))
+        self.velocity_without_pose = 0
 
     def update(self, commands: Mapping[int, Command], headings: np.ndarray) -> None:
         for robot_id, command in commands.items():
@@ -72,6 +82,10 @@ class CommandTable:
             if isinstance(command, Wheels):
                 self.drives_wheels[row] = True
                 self.wheels[row] = (command.left, command.right)
+            elif isinstance(command, Velocity) and command.frame == "world" and not self._positioning:
+                self.drives_wheels[row] = True
+                self.wheels[row] = (STOP.left, STOP.right)
+                self.velocity_without_pose += 1
             elif isinstance(command, Velocity):
                 self.drives_wheels[row] = False
                 self.velocity[row] = world_velocity(command, float(headings[row]))

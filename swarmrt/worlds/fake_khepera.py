@@ -112,6 +112,8 @@ class FakeKheperas:
             raise ValueError("watchdog, telemetry_hz and truth_hz must be > 0")
         if poses is None:
             poses = np.array([[0.5 + 0.5 * i, 0.5, 0.0] for i in range(len(ids))])
+        # The emulator only applies Wheels (motor units), which no pose changes; positioning
+        # on or off is the bridge's business (motion capture), not the emulated body's.
         config = validate({"world": {"kind": "kinematic", "positioning": True,
                                      "arena": list(arena) if arena is not None else "none"}})
         self.world = KinematicWorld(list(ids), np.array(poses, dtype=float), config, np.random.default_rng(0))

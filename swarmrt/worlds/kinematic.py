@@ -1,9 +1,11 @@
 """The ideal world: point robots with a heading that do exactly what they are told.
 
 A `Velocity` moves a robot at that velocity (clamped to `world.max_speed`) and
-turns it to face the motion. `Wheels` drive an exact unicycle: constant wheel
-speeds trace a circular arc (or a straight line), integrated in closed form, so
-the result does not depend on how `advance` slices time.
+turns it to face the motion; without `world.positioning` a world-frame one stops
+the robot instead and is counted (`CommandTable`), as on a real robot without a
+pose. `Wheels` drive an exact unicycle: constant wheel speeds trace a circular arc
+(or a straight line), integrated in closed form, so the result does not depend on
+how `advance` slices time.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ class KinematicWorld:
         self._arena = None if config.world.arena == "none" else np.array(config.world.arena, dtype=float)
         self._poses = initial_poses
         self._poses[:, 2] = wrap_angle(self._poses[:, 2])
-        self._commands = CommandTable(self.ids)
+        self._commands = CommandTable(self.ids, self._positioning)
 
     def apply(self, commands: Mapping[int, Command]) -> None:
         """Set the command of each robot in `commands`; the others keep theirs."""
@@ -89,5 +91,8 @@ class KinematicWorld:
         return {"pose": tuple(self._poses[row].tolist())}  # Python floats in one call
 
     def metrics(self) -> dict[str, float]:
-        """The ideal world keeps no counters."""
-        return {}
+        """Without positioning {"velocity_without_pose": world-frame velocities executed as STOP
+        so far, summed over robots}; with it, nothing (the ideal world counts nothing else)."""
+        if self._positioning:
+            return {}
+        return {"velocity_without_pose": self._commands.velocity_without_pose}

@@ -22,6 +22,8 @@ Sensors (`sensors(id)`):
   "encoders": wheel encoder counts (left, right) of the wheel travel along the heading.
   "odometry": (x, y, theta) dead-reckoned from the encoders, in the robot's start frame.
   "pose": the true (x, y, theta), only when `world.positioning` is true.
+Without it a world-frame `Velocity` stops the robot and is counted (`CommandTable`),
+as the real robot's bridge does: the robot knows no heading in the arena frame.
 """
 
 from __future__ import annotations
@@ -107,7 +109,7 @@ class PymunkWorld:
         self._read_state()
 
         n = len(self.ids)
-        self._commands = CommandTable(self.ids)
+        self._commands = CommandTable(self.ids, self._positioning)
         self._wheel_travel = np.zeros((n, 2))  # m, along the heading, since the start
         self._encoders = np.zeros((n, 2), dtype=np.int64)
         self._odometry = np.zeros((n, 3))
@@ -253,5 +255,8 @@ class PymunkWorld:
         return readings
 
     def metrics(self) -> dict[str, float]:
-        """{"collisions": contacts started so far (robot-robot and robot-wall/obstacle)}."""
-        return {"collisions": self._collisions}
+        """{"collisions": contacts started so far (robot-robot and robot-wall/obstacle)}, and without
+        positioning "velocity_without_pose": world-frame velocities executed as STOP so far, summed over robots."""
+        if self._positioning:
+            return {"collisions": self._collisions}
+        return {"collisions": self._collisions, "velocity_without_pose": self._commands.velocity_without_pose}
