@@ -15,6 +15,19 @@ from swarmrt.drivers.live import cli as live_cli
         (["fake-khepera", "--key-file", "KEY", "--robots", "0"], "--robots: at least 1, got 0"),
         (["fake-khepera", "--key-file", "KEY", "--port", "70000"], "--port: 70000 .. 70000 are not UDP ports"),
         (["hub", "--robots", "0"], "--robots 0: Input should be greater than or equal to 1"),
+        (["launch", "gossip", "--robots", "10", "--remote", "7-"],
+         "--remote 7-: expected robot ids and ranges separated by commas, e.g. 7-9 or 3,5,8-9; got '7-'"),
+        (["launch", "gossip", "--robots", "10", "--remote", "3,x"],
+         "--remote 3,x: expected robot ids and ranges separated by commas, e.g. 7-9 or 3,5,8-9; got 'x'"),
+        (["launch", "gossip", "--robots", "10", "--remote", "8-12"], "--remote 8-12: robots 10-12 are not in this launch of 10 robots (ids 0-9)"),
+        (["launch", "gossip", "--robots", "10", "--remote", "10"], "--remote 10: robot 10 is not in this launch of 10 robots (ids 0-9)"),
+        (["launch", "gossip", "--robots", "10", "--remote", "3,2-4"], "--remote 3,2-4: robot 3 is named twice"),
+        (["launch", "gossip", "--robots", "10", "--remote", "9-7"], "--remote 9-7: the range 9-7 runs backwards (write 7-9)"),
+        (["launch", "gossip", "--robots", "10", "--remote", "7-9", "--remote-timeout", "0"], "--remote-timeout 0: a time in s, > 0"),
+        (["launch", "gossip", "--remote-timeout", "60"], "--remote-timeout 60: it is for --remote robots, and none are given"),
+        (["launch", "gossip", "--robots-file", "lab.toml", "--remote", "1"],
+         "--remote: not with --robots-file: a mixed launch runs every robot of lab.toml on this machine (a real robot's "
+         "process holds its key and reaches its bridge from here); leave --remote out"),
     ],
 )
 def test_a_bad_option_is_named(argv, message, tmp_path, monkeypatch, capsys):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import faulthandler
+import re
 import signal
 import sys
 import time
@@ -270,6 +271,9 @@ def cmd_fake_khepera(args: argparse.Namespace) -> int:
     return 0
 
 
+# s a launch waits for its --remote robots: they are started by hand, a person walking between machines.
+REMOTE_TIMEOUT = 300.0
+
 _STOPPED_BY: list[int] = [signal.SIGINT]  # the signal that ended the launch, for its exit status
 
 
@@ -278,9 +282,38 @@ def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
+def remote_ids(text: str, robots: int) -> list[int]:
+    """--remote 7-9 or 3,5,8-9 as sorted ids, each below `robots` and named once (ConfigError otherwise)."""
+    ids: list[int] = []
+    for part in text.split(","):
+        match = re.fullmatch(r"(\d+)(?:-(\d+))?", part.strip(), re.ASCII)
+        if match is None:
+            raise ConfigError(f"--remote {text}: expected robot ids and ranges separated by commas, e.g. 7-9 or 3,5,8-9; got {part.strip()!r}")
+        low = int(match[1])
+        high = low if match[2] is None else int(match[2])
+        if high < low:
+            raise ConfigError(f"--remote {text}: the range {part.strip()} runs backwards (write {high}-{low})")
+        if high >= robots:
+            outside = str(high) if max(low, robots) == high else f"{max(low, robots)}-{high}"
+            raise ConfigError(f"--remote {text}: robot{'s' if '-' in outside else ''} {outside} "
+                              f"{'are' if '-' in outside else 'is'} not in this launch of {robots} robots (ids 0-{robots - 1})")
+        twice = sorted(set(ids) & set(range(low, high + 1)))
+        if twice:
+            raise ConfigError(f"--remote {text}: robot {twice[0]} is named twice")
+        ids.extend(range(low, high + 1))
+    return sorted(ids)
+
+
+def _remote_args(args: argparse.Namespace) -> list[str]:
+    """The run's configuration as the user gave it, for a remote robot's command line (`swarmrt robot` has no --robots, --seed)."""
+    config = [] if args.config is None else ["--config", args.config.stem if args.config == RUN_CONFIGS.folder / f"{args.config.stem}.toml"
+                                             else str(args.config)]
+    return config + [arg for override in config_overrides(args) for arg in ("--set", override)]
+
+
 def cmd_launch(args: argparse.Namespace) -> int:
     from swarmrt.drivers.live.hub import load_hub_config
-    from swarmrt.drivers.live.launcher import Launch, LaunchError
+    from swarmrt.drivers.live.launcher import Launch, LaunchError, id_ranges
     from swarmrt.runtime import Script
     from swarmrt.viz.cli import recording_file, start_viewers
 
@@ -294,15 +327,23 @@ def cmd_launch(args: argparse.Namespace) -> int:
         if args.robots is not None:  # it would be ignored: the file names every robot
             raise ConfigError(f"--robots: the robots file {args.robots_file} says which robots run; leave --robots out")
 
+        if args.remote is not None:  # a real robot's process drives it from beside its key file, and the file says which machine
+            raise ConfigError(f"--remote: not with --robots-file: a mixed launch runs every robot of {args.robots_file} on this "
+                              "machine (a real robot's process holds its key and reaches its bridge from here); leave --remote out")
         robots_file = load_robots_file(args.robots_file)
         try:
             robots_file.check_world_kind(config.world.kind)
         except ValueError as error:
             raise ConfigError(f"{args.robots_file}: {error}") from None
+    remote = [] if args.remote is None else remote_ids(args.remote, config.run.robots)
+    if args.remote_timeout is not None and (args.remote is None or not args.remote_timeout > 0):
+        raise ConfigError(f"--remote-timeout {args.remote_timeout:g}: " + ("a time in s, > 0" if args.remote is not None else
+                                                                           "it is for --remote robots, and none are given"))
     rrd = recording_file(args)
     try:
         launch = Launch(args.script, config, hub_link=hub_link, endpoint=args.listen, swarm=args.swarm, rrd=rrd,
-                        viewer_urls=start_viewers(args), secure=args.secure, robots_file=robots_file)
+                        viewer_urls=start_viewers(args), secure=args.secure, robots_file=robots_file,
+                        remote=remote, remote_args=_remote_args(args), remote_timeout=args.remote_timeout or REMOTE_TIMEOUT)
     except (OSError, ValueError) as error:
         raise ConfigError(f"--secure: {error}") from None
     signal.signal(signal.SIGTERM, _interrupt)  # a launcher told to stop ends its run like Ctrl-C: children, collector, summary
@@ -314,7 +355,8 @@ def cmd_launch(args: argparse.Namespace) -> int:
         return 1
     if args.out is not None:
         launch.recorder.write(args.out, summary)
-    print(f"swarmrt launch {args.script}: {summary['robots']} robots, {summary['sim_time']:.1f} s live")
+    remote_said = f" ({id_ranges(remote)} remote)" if remote else ""
+    print(f"swarmrt launch {args.script}: {summary['robots']} robots{remote_said}, {summary['sim_time']:.1f} s live")
     print_summary(summary)
     if args.out is not None:
         print(f"  wrote {args.out / 'summary.json'} and {args.out / 'metrics.csv'}")
@@ -328,6 +370,15 @@ def cmd_launch(args: argparse.Namespace) -> int:
         gone = ", ".join(f"robot {robot} (status {code})" for robot, code in exited.items())
         print(f"swarmrt launch: note: robot processes ended before the run did: {gone}; their robots stopped, "
               "the others went on", file=sys.stderr)
+    lost = summary["live_remote_lost"]
+    if lost:
+        gone = ", ".join(f"robot {robot} (at {when:g} s)" for robot, when in lost.items())
+        print(f"swarmrt launch: note: remote robots went away before the run ended: {gone}; their robots stopped "
+              "(until started again), the others went on", file=sys.stderr)
+    if summary["live_robots_twice"]:
+        twice = summary["live_robots_twice"]
+        print(f"swarmrt launch: note: two processes ran as robot{'s' if len(twice) > 1 else ''} {id_ranges(twice)} at once (one "
+              "started by hand with an id the launch runs, or started twice): their counts and radio mixed both", file=sys.stderr)
     return 128 + _STOPPED_BY[0] if summary["live_interrupted"] else 0  # 130 after Ctrl-C, 143 after SIGTERM, as a shell says
 
 
@@ -441,6 +492,11 @@ def add_launch_options(launch: argparse.ArgumentParser) -> None:
                         help="run the hub with --secure DICTIONARY; robots, world and launcher log in as robot<r>, world*, observer*")
     launch.add_argument("--robots-file", type=Path, metavar="LAB_TOML",
                         help="a mixed launch: each robot's id and body (real or simulated) and the motion capture (docs/lab-guide.md)")
+    launch.add_argument("--remote", metavar="IDS",
+                        help="robots started by hand on other machines, e.g. 7-9 or 3,5,8-9 (`swarmrt robot --id ID SCRIPT --hub "
+                             "ENDPOINT`, no --start): the launch runs the others and starts when these are up too (docs/hub.md)")
+    launch.add_argument("--remote-timeout", type=float, metavar="S",
+                        help=f"give up when a --remote robot is not up after this long (default {REMOTE_TIMEOUT:g} s)")
     add_sink_options(launch)
 
 

@@ -23,11 +23,20 @@ ground truth and swarm metrics (its observer), the hub's packet rates and robot
 process exits, the world its own counters, each robot its own metrics and errors. The collector stops
 after every child has exited (each flushes its recording at exit, SIGTERM
 included), so the file is then complete.
+
+A launch with remote robots (`remote`, `swarmrt launch --remote 7-9`) runs the hub, the
+world (every body, the remote robots' too) and the other robots here, and waits for the
+remote ones, started by hand elsewhere without `--start` (`remote_command`), until
+`remote_timeout`; they take the common start from the `start` queryable as the others do.
+The launcher did not start them, so it knows them only by their liveliness tokens: a
+remote robot whose token goes away before the run's end is reported as gone
+(`live_remote_lost`), and at the end the launcher waits for their last reports.
 """
 
 from __future__ import annotations
 
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -38,12 +47,13 @@ import uuid
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence, TextIO
+from typing import Any, Collection, Mapping, Sequence, TextIO
 
 import tomli_w
 import zenoh
 
 from swarmrt.bodies.base import LINK_COUNTERS
+from swarmrt.bundled import SCRIPTS
 from swarmrt.config import Config, ConfigError, LinkConfig
 from swarmrt.drivers.live import wire
 from swarmrt.drivers.live.forkserver import ForkedProcess, ForkServer
@@ -69,6 +79,9 @@ GRACE = 3.0
 START_MARGIN = 0.5
 STATUS_PERIOD = 0.5
 STATUS_FILE_PERIOD = 5.0  # s between two status lines into a file or pipe when nothing changed
+# Two processes whose reports as one robot come this close (s; each reports every 0.5 s) run at once: an id
+# started twice (a restarted process reports only after it has started up, over a second after the last one's end).
+TWICE_WINDOW = 1.0
 # Hub counters the launcher logs as packet rates (per second) into the recording. Dropped are
 # the deliveries the radio lost, as in the lockstep: a pair out of range was never a delivery.
 _PACKET_RATES = {
@@ -95,6 +108,21 @@ def write_toml(path: Path, tree: dict[str, Any]) -> Path:
     """Write `tree` as TOML (None values left out: TOML has no null) so a child process reads exactly this configuration."""
     path.write_text(tomli_w.dumps(_without_none(tree)))
     return path
+
+
+def id_ranges(ids: Collection[int]) -> str:
+    """Robot ids as a short list of runs, `3, 5, 7-9`, the way `--remote` takes them."""
+    runs: list[list[int]] = []
+    for robot in sorted(ids):
+        if runs and robot == runs[-1][1] + 1:
+            runs[-1][1] = robot
+        else:
+            runs.append([robot, robot])
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
+
+
+def _remote_said(ids: Collection[int]) -> str:
+    return f"remote robot{'s' if len(ids) > 1 else ''} {id_ranges(ids)}"
 
 
 def _without_none(value: Any) -> Any:
@@ -125,6 +153,8 @@ class _Observed:
     counters_stamp: float = 0.0  # wall time the last counters arrived
     rates: dict[str, float] = field(default_factory=dict)  # per second, between the hub's last two counter messages
     malformed: int = 0
+    sessions: dict[int, dict[str, float]] = field(default_factory=dict)  # robot -> its reporting sessions' last report (monotonic)
+    twice: set[int] = field(default_factory=set)  # robots two processes reported as at once
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
@@ -169,6 +199,9 @@ class Launch:
         secure: str | Path | None = None,
         fork: bool = True,
         robots_file: RobotsFile | None = None,
+        remote: Collection[int] = (),
+        remote_args: Sequence[str] = (),
+        remote_timeout: float | None = None,
     ) -> None:
         """`hub_link` replaces `config.link` for the hub's radio (a profile from hub/); default the run's own.
 
@@ -181,13 +214,28 @@ class Launch:
         `robots_file` makes a mixed launch: it sets the robot count, which robots are real (a robot
         process with its own body each, poses from a mocap process) and which are simulated (in one
         world process, of the file's world kind, which must be `config.world.kind`).
+        `remote` are robot ids this launch does not start: each is started by hand on another machine
+        (`remote_command`, which ends with `remote_args`: the run's configuration as the user gave it)
+        and is waited for up to `remote_timeout` s (None: until the launch is stopped); the world still simulates its body.
         """
+        if remote and robots_file is not None:
+            raise ValueError("a mixed launch (a robots file) runs every robot of its file on this machine")
+        if not set(remote) <= set(range(config.run.robots)):
+            raise ValueError(f"remote robots {id_ranges(set(remote) - set(range(config.run.robots)))} are not among "
+                             f"the ids 0-{config.run.robots - 1}")
         if robots_file is not None:
             robots_file.check_world_kind(config.world.kind)
             config = config.model_copy(update={"run": config.run.model_copy(update={"robots": len(robots_file.robots)})})
         self.robots_file = robots_file
         self.simulated = list(range(config.run.robots)) if robots_file is None else robots_file.simulated
         self.real = {} if robots_file is None else robots_file.real
+        self.remote = sorted(remote)
+        self.local = [robot for robot in range(config.run.robots) if robot not in self.remote]  # the robot processes started here
+        self.remote_args = list(remote_args)
+        self.remote_timeout = remote_timeout
+        self.lost_remote: dict[int, float] = {}  # remote robot -> run time its token first went away before the end
+        self._remote_gone: set[int] = set()  # remote robots whose token was gone at the last look
+        self._said_twice: set[int] = set()
         self.script = Path(script)
         self.config = config
         self.hub_link = hub_link or config.link
@@ -222,13 +270,17 @@ class Launch:
         self._forks: ForkServer | None = None
         if secure is not None and (endpoint.startswith("tls/") or not is_loopback(endpoint)):
             raise ValueError(
-                f"--listen {endpoint}: a secure launch runs all its processes on this machine, so it listens on plain loopback "
-                "(tcp/127.0.0.1:PORT); for processes on other machines start `swarmrt hub --secure` with TLS (docs/security.md)"
+                f"--listen {endpoint}: a secure launch's hub listens on plain loopback only (tcp/127.0.0.1:PORT), where its own "
+                "processes are; a remote robot reaches it through an SSH tunnel (docs/hub.md), or start `swarmrt hub --secure` "
+                "with TLS for processes on other machines (docs/security.md)"
             )
         self.secure = None if secure is None else Path(secure).resolve()
         self._credentials = {} if self.secure is None else launch_credentials(
             self.secure, config.run.robots, ["observer", *(["world"] if self.simulated else []), *([MOCAP] if self.real else [])])
-        self._auth_files = {role: self._write_auth(role, *login) for role, login in self._credentials.items()}
+        # Every robot's user must be in the dictionary (the hub logs the remote ones in), but only the
+        # processes started here get a credentials file: a remote robot brings its own.
+        remote_users = {f"robot{robot}" for robot in self.remote}
+        self._auth_files = {role: self._write_auth(role, *login) for role, login in self._credentials.items() if role not in remote_users}
         self._run_file = write_toml(Path(self._workdir.name) / "run.toml", config.model_dump(mode="json"))
         self._mocap_file = None
         if robots_file is not None and robots_file.mocap is not None:
@@ -275,6 +327,13 @@ class Launch:
             body = ["--body", str(self.real[robot]), *(["--body-key", str(key)] if key is not None else [])]
         return base + ["robot", "--id", str(robot), str(self.script), *common, *body]
 
+    def remote_command(self, robot: int | str) -> str:
+        """What to run on another machine for remote robot `robot` (a shell line; `robot` may be a placeholder)."""
+        script = self.script.stem if self.script == SCRIPTS.folder / f"{self.script.stem}.py" else str(self.script)
+        swarm = ["--swarm", self.keys.swarm] if self.keys.swarm != DEFAULT_SWARM else []
+        auth = ["--auth", f"robot{robot}.txt"] if self.secure else []  # its own `robot<r>:password` line of the users file
+        return shlex.join(["swarmrt", "robot", "--id", str(robot), script, "--hub", self.endpoint, *swarm, *self.remote_args, *auth])
+
     def spawn(self, role: str, robot: int | None = None) -> _Child:
         env = rerun_environment() | {LAUNCHER_PID_ENV: str(os.getpid())}
         command = self.command(role, robot)
@@ -307,8 +366,9 @@ class Launch:
                     self.spawn("world")
                 if self.real:
                     self.spawn(MOCAP)
-                for robot in range(self.config.run.robots):
+                for robot in self.local:
                     self.spawn("robot", robot)
+                self._say_how_to_start_remote()
                 observing = threading.Event()
                 try:
                     self._wait_until_alive()
@@ -330,6 +390,10 @@ class Launch:
                     self.ran_for = min(self.config.run.duration, max(0.0, time.time() - self.epoch))
                 # Robots first: a real robot's process stops its robot as it exits.
                 self._stop_children(("robot",), wait=GRACE, let_finish=not self.interrupted)
+                if self.interrupted:
+                    self._say_remote_run_on()
+                else:
+                    self._wait_for_remote_end()
                 self._stop_children(("world", MOCAP), wait=GRACE)
                 self._stop_children(("hub",), wait=GRACE)
                 time.sleep(0.2)  # the hub's final counters are on their way to this session
@@ -384,7 +448,14 @@ class Launch:
                 observed.malformed += 1
                 return
             robot = robot_id_of(sample.key_expr)
+            now = time.monotonic()
             with observed.lock:
+                if robot is not None:
+                    session = str(report.status.get("session"))
+                    reported = observed.sessions.setdefault(robot, {})
+                    if any(other != session and now - last < TWICE_WINDOW for other, last in reported.items()):
+                        observed.twice.add(robot)
+                    reported[session] = now
                 observed.status[who] = report.status
                 observed.rows.extend((t, robot, values) for t, values in report.rows)
 
@@ -426,29 +497,101 @@ class Launch:
             time.sleep(0.05)
 
     def _wait_until_alive(self) -> None:
-        expected = {str(i) for i in range(self.config.run.robots)} | ({WORLD} if self.simulated else set()) | ({MOCAP} if self.real else set())
-        budget = STARTUP_BASE + STARTUP_PER_ROBOT * self.config.run.robots
-        deadline = time.monotonic() + budget
+        """Every process of the launch is up, and every remote robot (its own deadline: started by hand)."""
+        started = {str(i) for i in self.local} | ({WORLD} if self.simulated else set()) | ({MOCAP} if self.real else set())
+        remote = {str(i) for i in self.remote}
+        budget = STARTUP_BASE + STARTUP_PER_ROBOT * len(self.local)
+        since = time.monotonic()
         next_status = 0.0
         while True:
             with self._observed.lock:
-                missing = expected - self._observed.alive
-            if not missing:
+                missing, awaited = started - self._observed.alive, sorted(int(r) for r in remote - self._observed.alive)
+            if not missing and not awaited:
                 return
             self._check_children(starting=True)
-            if time.monotonic() > deadline:
+            now = time.monotonic()
+            if missing and now > since + budget:
                 raise LaunchError(f"not up after {budget:.0f} s: {', '.join(sorted(missing))}")
-            if time.monotonic() >= next_status:
-                up = len(expected) - len(missing)
-                self._status(f"starting: {up}/{len(expected)} processes up", news=up)
-                next_status = time.monotonic() + STATUS_PERIOD
+            if awaited and self.remote_timeout is not None and now > since + self.remote_timeout:
+                raise LaunchError(f"{_remote_said(awaited)} did not come within {self.remote_timeout:g} s "
+                                  f"(--remote-timeout): start each on its machine with `{self.remote_command('ID')}`")
+            if now >= next_status:
+                up = len(started) + len(remote) - len(missing) - len(awaited)
+                waiting = f", waiting for {_remote_said(awaited)} ({now - since:.0f} s)" if awaited else ""
+                self._status(f"starting: {up}/{len(started) + len(remote)} processes up{waiting}", news=(up, tuple(awaited)))
+                next_status = now + STATUS_PERIOD
             time.sleep(0.05)
+
+    def _say_how_to_start_remote(self) -> None:
+        """Once, before waiting: the command each remote robot is started with, and what stops it reaching the hub."""
+        if not self.remote or self.status_to is None:
+            return
+        lines = [f"swarmrt launch: waiting for {_remote_said(self.remote)}: start each on its machine with",
+                 f"  {self.remote_command('ID')}",
+                 "  (the same swarmrt version, script and config files there; no --start: it takes this launch's)"]
+        if is_loopback(self.endpoint):
+            lines.append(f"  note: {self.endpoint} is loopback: only this machine (or an SSH tunnel to it) reaches the hub; "
+                         "give --listen tcp/ADDRESS:PORT for the lab's network")
+        self.status_to.write("\n".join(lines) + "\n")
+        self.status_to.flush()
+
+    def _remote_alive(self) -> list[int]:
+        with self._observed.lock:
+            return [robot for robot in self.remote if str(robot) in self._observed.alive]
+
+    def _check_remote(self) -> None:
+        """An event for every remote robot whose liveliness token went away, or came back, since the last look.
+
+        The launcher has no process of a remote robot to watch: its token is what tells. It goes away
+        when the process ends (a killed one's too: its socket closes) or its link to the hub breaks
+        (once Zenoh's lease expires).
+        """
+        if self._over():
+            return  # a remote robot ends by itself at the end of the run, as the others
+        gone = set(self.remote) - set(self._remote_alive())
+        for robot in sorted(gone - self._remote_gone):
+            self.lost_remote.setdefault(robot, round(max(0.0, time.time() - self.epoch), 2))
+            self._event(robot, "remote robot gone (its liveliness token went away: its process ended or its link to the hub "
+                               "broke): its robot stopped, the others go on")
+        for robot in sorted(self._remote_gone - gone):
+            self._event(robot, "remote robot back: it joined the run again")
+        self._remote_gone = gone
+
+    def _report_twice(self) -> None:
+        """An event, once, for each robot id two processes run as: a remote robot started with a wrong id, or twice."""
+        with self._observed.lock:
+            twice = self._observed.twice - self._said_twice
+        for robot in sorted(twice):
+            where = (f"remote robot {robot} was started twice" if robot in self.remote else
+                     f"robot {robot} runs here, and a process elsewhere runs as it too"
+                     + (f" (the remote ones are {id_ranges(self.remote)})" if self.remote else ""))
+            self._event(robot, f"two processes run as robot {robot}: {where}; its reports and radio mix both, stop one")
+        self._said_twice |= twice
+
+    def _wait_for_remote_end(self) -> None:
+        """Up to GRACE s for the remote robots to end by themselves: a robot's token goes after its last report."""
+        deadline = time.monotonic() + GRACE
+        while self._remote_alive() and time.monotonic() < deadline:
+            time.sleep(0.05)
+
+    def _say_remote_run_on(self) -> None:
+        """After a Ctrl-C: nothing reaches the remote robots to stop them, so say what they do and how to stop them."""
+        alive = self._remote_alive()
+        if not alive or self.status_to is None:
+            return
+        doing = ("waiting for a start that will not come" if self.epoch is None else
+                 f"running on without a hub to the run's end ({self.config.run.duration:g} s after its start)")
+        self.status_to.write(f"swarmrt launch: still up elsewhere, {doing}: {_remote_said(alive)} "
+                             "(nothing from here stops them: Ctrl-C there)\n")
+        self.status_to.flush()
 
     def _watch(self, end: float) -> None:
         logged_stamp = 0.0
         while time.time() < end + 0.2:
             time.sleep(STATUS_PERIOD)
             self._check_children(starting=False)
+            self._check_remote()
+            self._report_twice()
             self._report_tracking()
             self._report_body_faults()
             rates, stamp = self._observed.rates, self._observed.counters_stamp
@@ -613,5 +756,10 @@ class Launch:
             "live_interrupted": self.interrupted,
             # Robot processes that ended before the run did (a crash, a kill): robot -> exit status.
             "live_robots_exited": dict(sorted(self.exited_robots.items())),
+            # Robots started by hand elsewhere (--remote), and those whose token went away before the end: robot -> s.
+            "live_remote_robots": self.remote,
+            "live_remote_lost": dict(sorted(self.lost_remote.items())),
+            # Robot ids two processes ran as at once (one started by hand with a wrong id): their counts mix both.
+            "live_robots_twice": sorted(self._observed.twice),
             "live_hub_rejected": sum(hub.get(name, 0) for name in COUNTER_NAMES if name in ("malformed", "oversized", "spoofed", "unknown_robot")),
         } | ({"live_link": link} if link else {})  # the real robots' links (docs/real-robots.md), summed

@@ -1,0 +1,172 @@
+"""`swarmrt launch --remote`: robots the launch leaves to be started by hand (on another machine; here, on loopback).
+
+The test plays the user at the other machine: it runs the command the launcher prints, and
+watches what the launcher says while it waits, when a remote robot dies, and in its summary.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import shlex
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+from live_harness import wait_for
+
+from swarmrt.bundled import SCRIPTS
+from swarmrt.config import validate
+from swarmrt.drivers.live import wire
+from swarmrt.drivers.live.launcher import Launch, LaunchError, write_toml
+from swarmrt.drivers.live.session import Keys, free_loopback_port, open_client
+
+pytestmark = pytest.mark.slow
+
+GOSSIP = SCRIPTS.path("gossip")
+LIVE_CLI = [sys.executable, "-m", "swarmrt.drivers.live.cli"]
+
+
+def _endpoint() -> str:
+    return f"tcp/127.0.0.1:{free_loopback_port()}"
+
+
+def _lines(stream, into: list[str]) -> threading.Thread:
+    reader = threading.Thread(target=lambda: into.extend(stream), daemon=True)
+    reader.start()
+    return reader
+
+
+def _remote_robot(hint: str, robot: int, cwd: Path) -> subprocess.Popen:
+    """The launcher's printed command for `robot`, run as the user would (`swarmrt` is this interpreter's CLI)."""
+    command = shlex.split(hint)
+    assert command[:4] == ["swarmrt", "robot", "--id", "ID"], hint
+    return subprocess.Popen([*LIVE_CLI, "robot", "--id", str(robot), *command[4:]], cwd=cwd,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def test_a_launch_waits_for_its_remote_robots_runs_with_them_and_reports_one_that_dies_or_runs_twice(tmp_path):
+    robots, swarm, endpoint, out = 4, "remote", _endpoint(), tmp_path / "out"
+    config = write_toml(tmp_path / "line.toml", {"world": {"layout": "explicit", "positions": [[0.3 * i, 0.0] for i in range(robots)]}})
+    command = [sys.executable, "-m", "swarmrt.cli", "launch", str(GOSSIP), "--robots", str(robots), "--duration", "5",
+               "--config", str(config), "--listen", endpoint, "--swarm", swarm, "--out", str(out), "--remote", "2,3"]
+    launcher = subprocess.Popen(command, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err: list[str] = []
+    printed: list[str] = []
+    readers = [_lines(launcher.stderr, err), _lines(launcher.stdout, printed)]
+    remote: dict[int, subprocess.Popen] = {}
+    steps: dict[int, int] = {}
+    try:
+        assert wait_for(lambda: any("waiting for remote robots 2-3 (" in line for line in err), timeout=60), "".join(err)
+        [hint] = [line.strip() for line in err if line.startswith("  swarmrt robot --id ID ")]
+        assert "--hub " + endpoint in hint and "--swarm remote" in hint and "--start" not in hint
+        remote[2] = _remote_robot(hint, 2, tmp_path)
+        # The status line follows who is still awaited, and the run does not start without robot 3.
+        assert wait_for(lambda: any("waiting for remote robot 3 (" in line for line in err), timeout=60), "".join(err)
+        assert not any(line.startswith("t=") for line in err)
+        remote[3] = _remote_robot(hint, 3, tmp_path)
+        remote[1] = _remote_robot(hint, 1, tmp_path)  # a slip at the other machine: an id the launch runs itself
+        with open_client(endpoint) as session:
+            keys = Keys(swarm)
+
+            def on_report(sample) -> None:
+                steps[int(Keys.last(sample.key_expr))] = wire.decode_report(sample.payload.to_bytes()).status["steps"]
+
+            session.declare_subscriber(keys.of("log", 3), on_report)
+            assert wait_for(lambda: steps.get(3, 0) >= 15, timeout=60), "".join(err)  # 1.5 s into the run
+            remote[3].kill()
+            remote[3].wait()
+            assert wait_for(lambda: any("remote robot gone" in line for line in err), timeout=10), "".join(err)
+        assert launcher.wait(timeout=60) == 0, "".join(err)
+        assert remote[2].wait(timeout=20) == 0 and remote[1].wait(timeout=20) == 0  # it took the run's duration from the launcher and ended with it
+        for reader in readers:
+            reader.join(timeout=10)
+    finally:
+        for process in remote.values():
+            if process.poll() is None:
+                process.kill()
+            process.wait()
+        if launcher.poll() is None:
+            os.killpg(launcher.pid, signal.SIGKILL)
+            launcher.wait()
+    said, stdout = "".join(err), "".join(printed)
+    assert f"swarmrt launch {GOSSIP}: 4 robots (2-3 remote)" in stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["live_remote_robots"] == [2, 3] and summary["live_robots_reported"] == robots
+    assert list(summary["live_remote_lost"]) == ["3"] and 1.0 < summary["live_remote_lost"]["3"] < 5.0
+    assert summary["live_robots_exited"] == {}  # that is for the processes the launcher started
+    assert "remote robots went away before the run ended: robot 3" in said
+    assert summary["live_robots_twice"] == [1]
+    assert "two processes run as robot 1: robot 1 runs here, and a process elsewhere runs as it too (the remote ones are 2-3)" in said
+    with open(out / "metrics.csv") as handle:
+        known = {int(row["robot"]): int(row["value"]) for row in csv.DictReader(handle) if row["name"] == "known_keys"}
+    # Gossip crossed both ways: the local robots learned the remote robots' keys, remote robot 2 the local ones',
+    # and robot 2's last report (at the run's end) reached the launcher.
+    assert known[0] == known[1] == known[2] == robots
+
+
+def test_a_remote_robot_behind_a_lab_router_takes_the_launch_s_start_through_it():
+    from swarmrt.drivers.live.session import open_router
+
+    hub, lab = _endpoint(), _endpoint()
+    said = io.StringIO()
+    launch = Launch(GOSSIP, validate({"run": {"robots": 2, "duration": 3.0}}), endpoint=hub, status_to=said, remote=[1],
+                    remote_timeout=60)
+    summary: dict = {}
+    thread = threading.Thread(target=lambda: summary.update(launch.run()))
+    thread.start()
+    robot = None
+    try:
+        assert wait_for(lambda: "waiting for remote robot 1 (" in said.getvalue() or not thread.is_alive(), timeout=60)
+        with open_router([lab], [hub]):  # the lab machine's router, peered with the hub's (docs/hub.md)
+            robot = subprocess.Popen([*LIVE_CLI, "robot", "--id", "1", str(GOSSIP), "--hub", lab, "--set", "run.robots=2"],
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            thread.join(90)
+            assert robot.wait(timeout=20) == 0
+    finally:
+        thread.join(90)
+        if robot is not None and robot.poll() is None:
+            robot.kill()
+            robot.wait()
+    assert summary["live_robots_reported"] == 2 and summary["live_remote_lost"] == {}, said.getvalue()
+    final = {robot: value for _t, robot, name, value in launch.recorder.rows if name == "known_keys"}
+    assert final == {0: 2, 1: 2}
+
+
+def test_a_remote_robot_that_never_comes_ends_the_launch_with_the_command_to_start_it():
+    config = validate({"run": {"robots": 2, "duration": 2.0}})
+    said = io.StringIO()
+    launch = Launch(GOSSIP, config, endpoint=_endpoint(), status_to=said, remote=[1], remote_args=["--config", "lab.toml"],
+                    remote_timeout=2.0)
+    with pytest.raises(LaunchError, match=r"remote robot 1 did not come within 2 s \(--remote-timeout\): start each on its "
+                                          r"machine with `swarmrt robot --id ID gossip --hub tcp/127\.0\.0\.1:\d+ --config lab\.toml`"):
+        launch.run()
+    assert all(child.process.poll() is not None for child in launch.children)  # the processes it started are stopped
+    assert [child.robot for child in launch.children if child.role == "robot"] == [0]
+    assert "waiting for remote robot 1 (" in said.getvalue()
+    assert "is loopback: only this machine (or an SSH tunnel to it) reaches the hub" in said.getvalue()
+
+
+def test_a_secure_launch_keeps_no_credentials_of_its_remote_robots_and_tells_them_to_bring_theirs(tmp_path):
+    users = tmp_path / "users.txt"
+    users.write_text("robot0:p0\nrobot1:p1\nrobot2:p2\nworld:pw\nobserver:po\n")
+    launch = Launch(GOSSIP, validate({"run": {"robots": 3}}), endpoint=_endpoint(), status_to=None, secure=users, remote=[2])
+    assert "robot1" in launch._auth_files and "robot2" not in launch._auth_files
+    assert "p2" not in "".join(path.read_text() for path in Path(launch._workdir.name).iterdir())
+    assert launch.remote_command(2).endswith("--auth robot2.txt")
+    # The hub logs a remote robot in from the users file: its user must be there, as a local one's.
+    users.write_text("robot0:p0\nrobot1:p1\nworld:pw\nobserver:po\n")
+    with pytest.raises(ValueError, match="needs users robot2"):
+        Launch(GOSSIP, validate({"run": {"robots": 3}}), endpoint=_endpoint(), status_to=None, secure=users, remote=[2])
+
+
+def test_remote_robots_and_a_robots_file_do_not_mix():
+    from swarmrt.drivers.live.robots_file import RobotsFile
+
+    with pytest.raises(ValueError, match="a mixed launch"):
+        Launch(GOSSIP, validate({}), status_to=None, robots_file=RobotsFile.model_construct(), remote=[0])
