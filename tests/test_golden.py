@@ -3,6 +3,13 @@
 The hashes were taken before the receive path, out-queue, recorder and codec were
 optimized; a faster runtime must reproduce them bit for bit. If a deliberate change of
 semantics moves them, say so in the commit and re-pin them from a run of the old code.
+
+What the robots did (every packet, every robot's metric and counter) is hashed bit for bit.
+The swarm's own float metrics (true lambda2 from LAPACK, distances, speeds) are hashed to 9
+significant digits: they go through the BLAS and vector kernels the CPU selects, which round
+the last bits differently on another kind of CPU (seen on 2026-12-17: the digests pinned on
+the machine of the day before failed on an AVX2 one, and forcing OpenBLAS's SSE3 kernels
+here moves lambda2 in its 16th digit and nothing else).
 """
 
 from __future__ import annotations
@@ -71,9 +78,9 @@ CASES = {
 }
 
 GOLDEN = {
-    "gossip": "8151cca2a7ee1f7e1de1ef3a96e6f51d387f3bd528ce10b88298c70c0c3848be",
-    "ideal": "3c366003897d5ebdedff7a67d45428abc983981978ab455755208d738b9fe701",
-    "noisy": "1ead173876023a28614af97af89078a21e8681783749ec5a41b5dd66a4df6c3a",
+    "gossip": "822937ae50717c2a20fbc85affe977b5edc5faf7b7da5a64bc76e4fc3f5a2789",
+    "ideal": "fa9bcc07dc0a69c2a8bafeadf35448fccba27e515a3b012e2d67303c68d9ba8c",
+    "noisy": "2bf440f2f09562c14393acfbe6a3255a74b16d18baeee4dd87aed5cc94151e6e",
 }
 
 
@@ -97,16 +104,34 @@ def run_digest(tmp_path: Path, case: str | dict, decode: bool = False, workers: 
     sim._schedule = hashing_schedule
     summary = sim.run(progress=False)
     sim.recorder.write(tmp_path / "out", summary)
-    digest.update((tmp_path / "out" / "metrics.csv").read_bytes())
+    digest.update(_kernel_independent((tmp_path / "out" / "metrics.csv").read_text()).encode())
     for volatile in ("wall_time", "robot_steps_per_s"):
         summary.pop(volatile)
-    digest.update(repr(sorted(summary.items())).encode())
+    digest.update(repr(sorted((name, _digits(value)) for name, value in summary.items())).encode())
     for stats in sim.robot_stats():
         digest.update(repr(sorted(stats.items())).encode())
     if sim.recorder.events:  # none in the pinned runs: their digests stay as they were
         digest.update(repr(sim.recorder.events).encode())
     sim.close()
     return digest.hexdigest()
+
+
+def _digits(value: object) -> object:
+    """A float to 9 significant digits (below 1e-9, zero: a disconnected swarm's lambda2 is rounding noise)."""
+    if not isinstance(value, float):
+        return value
+    return "0" if abs(value) < 1e-9 else f"{value:.9g}"
+
+
+def _kernel_independent(metrics_csv: str) -> str:
+    """metrics.csv with the swarm's rows (no robot id) to 9 significant digits, the robots' rows as written."""
+    lines = []
+    for line in metrics_csv.splitlines():
+        time, robot, name, value = line.split(",", 3)
+        if robot == "" and time != "time":
+            value = _digits(float(value))
+        lines.append(f"{time},{robot},{name},{value}")
+    return "\n".join(lines)
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
