@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time
 
 import pytest
 from live_harness import packet, running_hub, wait_for
 
 from swarmrt.drivers.live import wire
-from swarmrt.drivers.live.security import access_control, example_access_control, hub_security, launch_credentials
-from swarmrt.drivers.live.session import Keys, open_client
+from swarmrt.config import ConfigError
+from swarmrt.drivers.live.security import access_control, check_login, example_access_control, hub_security, launch_credentials
+from swarmrt.drivers.live.session import Keys, free_loopback_port, open_client
 
 KEYS = Keys("secure")
 USERS = {"robot0": "pw-zero", "robot1": "pw-one", "world": "pw-world"}
@@ -120,3 +123,32 @@ def test_the_shipped_access_control_example_is_what_the_hub_builds():
     assert (profiles / "access_control.example.json5").read_text() == example_access_control(profiles / "users.example.txt"), \
         "stale: regenerate it with python -c 'from swarmrt.drivers.live.security import example_access_control; " \
         "print(example_access_control(\"swarmrt/hub_profiles/users.example.txt\"), end=\"\")' > swarmrt/hub_profiles/access_control.example.json5"
+
+
+def test_a_process_logged_in_as_another_role_is_refused_naming_both_users():
+    check_login("robot", 3, None)  # no --auth: a hub without --secure
+    check_login("robot", 3, ("robot3", "pw"))
+    check_login("world", None, ("world-lab", "pw"))
+    check_login("mocap", None, ("mocap", "pw"))
+    with pytest.raises(ConfigError, match=r"^--auth: robot 3 must log in as robot3, but its credentials are user 'robot5'"):
+        check_login("robot", 3, ("robot5", "pw"))
+    with pytest.raises(ConfigError, match="must log in as robot0, but its credentials are user 'world'"):
+        check_login("robot", 0, ("world", "pw"))
+    with pytest.raises(ConfigError, match=r"^--auth: the world process must log in as a world\* user, but its credentials are user 'robot1'"):
+        check_login("world", None, ("robot1", "pw"))
+    with pytest.raises(ConfigError, match="the mocap process must log in as a mocap"):
+        check_login("mocap", None, ("observer", "pw"))
+
+
+def test_a_robot_started_with_another_robots_login_stops_before_it_connects(tmp_path):
+    # Before, it ran: the hub's access control denied all it sent, and nothing said so.
+    auth = tmp_path / "robot5.txt"
+    auth.write_text("robot5:pw-five\n")
+    auth.chmod(0o600)
+    done = subprocess.run([sys.executable, "-m", "swarmrt.cli", "robot", "--id", "3", "gossip", "--auth", str(auth),
+                           "--hub", f"tcp/127.0.0.1:{free_loopback_port()}", "--start", "now", "--duration", "1"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [
+        "swarmrt: error: --auth: robot 3 must log in as robot3, but its credentials are user 'robot5': "
+        "the hub's access control would deny everything it sends"]

@@ -28,6 +28,7 @@ import zenoh
 from swarmrt.drivers.live import wire
 from swarmrt.drivers.live.process import said_as
 from swarmrt.drivers.live.robot_process import REPORT_PERIOD
+from swarmrt.drivers.live.security import check_login
 from swarmrt.drivers.live.session import Keys, Tls, open_client
 from swarmrt.mocap.capture import Capture, Observe, make_capture
 from swarmrt.mocap.config import MocapConfig
@@ -51,6 +52,7 @@ class MocapProcess:
         capture: CaptureFactory = make_capture,
         tls: Tls | None = None,
     ) -> None:
+        check_login("mocap", None, credentials)
         self.config = config
         self.keys = keys
         self.tracker = Tracker(config.bodies, config.staleness)

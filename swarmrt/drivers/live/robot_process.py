@@ -45,6 +45,7 @@ from swarmrt.drivers.clocks import RobotClocks
 from swarmrt.drivers.collector import fewer_collections
 from swarmrt.drivers.live import wire
 from swarmrt.drivers.live.process import said_as, sleep_until, wait_for_start
+from swarmrt.drivers.live.security import check_login
 from swarmrt.drivers.live.session import HUB, Keys, Tls, open_client
 from swarmrt.recorder import Sink
 from swarmrt.runtime import Delivery, RobotRuntime, Script
@@ -124,6 +125,7 @@ class RobotProcess:
         """
         if robot_id < 0:
             raise ValueError(f"robot_id must be >= 0, got {robot_id}")
+        check_login("robot", robot_id, credentials)
         self.id = robot_id
         self.config = config
         self.keys = keys

@@ -28,6 +28,7 @@ import json
 from pathlib import Path
 from typing import Any, Sequence
 
+from swarmrt.config import ConfigError
 from swarmrt.drivers.live.session import HUB, Keys, Tls
 
 ALL_MESSAGES = [
@@ -74,10 +75,32 @@ def _rule(rule_id: str, messages: list[str], key_exprs: list[str], flow: str = "
     return {"id": rule_id, "permission": "allow", "flows": [flow], "messages": messages, "key_exprs": key_exprs}
 
 
+def _robot_of(user: str) -> int | None:
+    """The robot whose keys a user name gives (robot<r>: r), or None."""
+    return int(user[5:]) if user.startswith("robot") and user[5:].isdigit() else None
+
+
+def check_login(role: str, robot: int | None, credentials: tuple[str, str] | None) -> None:
+    """ConfigError (of --auth) unless `credentials` (user, password), if any, log a process in as its role, so that
+    access control lets it speak: robot r's process as robot<r>, the world as world*, motion
+    capture as mocap*. The hub denies a wrong login's every message without telling it, so a
+    process that would otherwise run deaf and mute is stopped here, naming both users."""
+    if credentials is None:
+        return
+    user = credentials[0]
+    if robot is not None:
+        if _robot_of(user) != robot:
+            raise ConfigError(f"--auth: robot {robot} must log in as robot{robot}, but its credentials are user {user!r}: "
+                             f"the hub's access control would deny everything it sends")
+    elif not user.startswith(role):
+        raise ConfigError(f"--auth: the {role} process must log in as a {role}* user, but its credentials are user {user!r}: "
+                         f"the hub's access control would deny everything it sends")
+
+
 def _role_rules(user: str, keys: Keys, robots: int) -> list[dict[str, Any]]:
     """The ingress rules of one user, from its name (ValueError for a name with no role)."""
-    if user.startswith("robot") and user[5:].isdigit() and int(user[5:]) < robots:
-        r = int(user[5:])
+    r = _robot_of(user)
+    if r is not None and r < robots:
         return [
             _rule(f"{user}-put", ["put"], [keys.of(kind, r) for kind in ("tx", "cmd", "sense", "log")]),
             _rule(f"{user}-token", ["liveliness_token"], [keys.of("alive", r)]),

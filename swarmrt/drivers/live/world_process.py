@@ -28,6 +28,7 @@ from swarmrt.config import Config
 from swarmrt.drivers.live import wire
 from swarmrt.drivers.live.process import said_as, sleep_until, wait_for_start
 from swarmrt.drivers.live.robot_process import REPORT_PERIOD
+from swarmrt.drivers.live.security import check_login
 from swarmrt.drivers.live.session import Keys, Tls, open_client, robot_id_of
 from swarmrt.recorder import Sink
 from swarmrt.seeding import generator
@@ -58,6 +59,7 @@ class WorldProcess:
         """
         if command_timeout <= 0:
             raise ValueError(f"command_timeout must be > 0 s, got {command_timeout}")
+        check_login("world", None, credentials)
         self.config = config
         self.keys = keys
         self.period = 1.0 / config.run.rate
