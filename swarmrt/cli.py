@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from swarmrt.bundled import RUN_CONFIGS, SCRIPTS
-from swarmrt.cli_common import Parser, add_run_options, config_overrides, file_or_builtin, positive_int, print_summary, run_handler
+from swarmrt.cli_common import Parser, add_run_options, config_overrides, file_or_builtin, pose_note, positive_int, print_summary, run_handler
 from swarmrt.config import ConfigError, load_config
 from swarmrt.runtime import Script
 
@@ -35,6 +35,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
             sim.close()
     print(f"swarmrt sim {args.script}: {summary['robots']} robots, {summary['sim_time']:.1f} s simulated")
     print_summary(summary)
+    note = pose_note(sim.recorder, summary)
+    if note:
+        print(f"swarmrt sim: note: {note}", file=sys.stderr)
     if args.out is not None:
         print(f"  wrote {args.out / 'summary.json'}, {args.out / 'metrics.csv'} and figures (lambda2.png, trajectories.png)")
     return 0

@@ -109,6 +109,19 @@ def print_summary(summary: dict[str, Any]) -> None:
         print(f"  {key:<{width}}  {shown}")
 
 
+def pose_note(recorder: Any, summary: dict[str, Any]) -> str | None:
+    """A note when robots were stopped for a world-frame set_velocity without a pose: simulated
+    ones without world.positioning (the world's swarm metric velocity_without_pose) and real ones
+    whose bridge had no pose (live_link's link_velocity_without_pose); None when none were."""
+    _, simulated = recorder.series("velocity_without_pose")
+    stopped = int(simulated[-1] if simulated else 0) + summary.get("live_link", {}).get("link_velocity_without_pose", 0)
+    if not stopped:
+        return None
+    return (f"{stopped} robot steps commanded a world-frame set_velocity without a pose (world.positioning = false, or a "
+            "real robot's motion capture lost it): those robots stood still, as a real robot does; steer with "
+            'frame="body" or set_wheels, or give the robots a pose (docs/worlds.md#without-positioning)')
+
+
 def run_handler(handler: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:
     """Run a subcommand; a bad config or script is one line on stderr and exit status 2, Ctrl-C is 130."""
     # A process started in the background by a shell without job control (`cmd &` in a script,

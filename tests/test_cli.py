@@ -36,6 +36,27 @@ def test_sim_writes_summary_and_metrics(tmp_path: Path, capsys: pytest.CaptureFi
     assert "robots" in capsys.readouterr().out
 
 
+def test_sim_says_when_robots_stood_still_for_a_world_frame_velocity_without_a_pose(capsys: pytest.CaptureFixture[str]) -> None:
+    walk = str(SCRIPTS.path("random_walk"))  # it steers in the world frame
+    assert main(["sim", walk, "--robots", "3", "--duration", "2", "--set", "world.positioning=false"]) == 0
+    note = capsys.readouterr().err
+    assert note.startswith("swarmrt sim: note: 60 robot steps commanded a world-frame set_velocity without a pose")
+    assert main(["sim", walk, "--robots", "3", "--duration", "2"]) == 0
+    assert "note" not in capsys.readouterr().err
+
+
+def test_the_pose_note_adds_the_real_robots_stopped_by_their_bridge() -> None:
+    from swarmrt.cli_common import pose_note
+    from swarmrt.recorder import Recorder
+
+    recorder = Recorder(events_to=None)
+    assert pose_note(recorder, {}) is None
+    assert pose_note(recorder, {"live_link": {"link_velocity_without_pose": 4}}).startswith("4 robot steps")
+    recorder.metrics(0.1, None, {"velocity_without_pose": 2})
+    recorder.metrics(0.2, None, {"velocity_without_pose": 5})  # the world's running total
+    assert pose_note(recorder, {"live_link": {"link_velocity_without_pose": 4}}).startswith("9 robot steps")
+
+
 def write(tmp_path: Path, name: str, text: str) -> str:
     path = tmp_path / name
     path.write_text(text)

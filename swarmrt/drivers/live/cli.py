@@ -14,7 +14,8 @@ from typing import TYPE_CHECKING, Any, Iterator
 
 from swarmrt.bodies import Body, BodyError
 from swarmrt.bundled import HUB_PROFILES, RUN_CONFIGS, SCRIPTS
-from swarmrt.cli_common import Parser, add_run_options, config_overrides, file_or_builtin, print_summary, run_handler, stop_on_signals
+from swarmrt.cli_common import (Parser, add_run_options, config_overrides, file_or_builtin, pose_note, print_summary, run_handler,
+                                stop_on_signals)
 from swarmrt.config import Config, ConfigError, load_config
 from swarmrt.drivers.live import DEFAULT_ENDPOINT, DEFAULT_SWARM
 from swarmrt.recorder import Sink
@@ -363,6 +364,9 @@ def cmd_launch(args: argparse.Namespace) -> int:
     if rrd is not None:
         print(f"  wrote {rrd}  (open it with `swarmrt view {rrd}`)")
     note = overload_note(summary, config)
+    if note is not None:
+        print(f"swarmrt launch: note: {note}", file=sys.stderr)
+    note = pose_note(launch.recorder, summary)
     if note is not None:
         print(f"swarmrt launch: note: {note}", file=sys.stderr)
     exited = summary["live_robots_exited"]
