@@ -10,6 +10,7 @@ robot fails and stops, the swarm goes on. Signals reach the main thread only, so
 
 from __future__ import annotations
 
+import _signal  # getsignal without signal's enum conversion, a tenth of its cost: it runs every step
 import signal
 import threading
 from types import FrameType, TracebackType
@@ -25,8 +26,8 @@ class StepLimit:
         self._armed = False
 
     def __enter__(self) -> StepLimit:
-        if self.seconds is not None and threading.current_thread() is threading.main_thread():
-            if signal.getsignal(signal.SIGALRM) is not _on_alarm:
+        if self.seconds is not None and threading.get_ident() == threading.main_thread().ident:
+            if _signal.getsignal(signal.SIGALRM) is not _on_alarm:
                 signal.signal(signal.SIGALRM, _on_alarm)
             _current[0] = self
             self._armed = True
