@@ -315,7 +315,8 @@ def test_a_coverage_sweep_needs_an_arena_and_a_sensing_radius(tmp_path: Path, ca
 
 
 # runs.csv of TINY_SPEC as the sweep code before measures wrote it (the commit before "Sweeps:"),
-# with params.epsilon as the axis: per-run minima and mean speeds to the last bit.
+# with params.epsilon as the axis: per-run mean speeds to the last bit, minima of true lambda2 to
+# 12 digits (LAPACK's last bit depends on the BLAS kernels the CPU selects: docs/design.md).
 BEFORE_MEASURES = {
     ("0.1", "0.0", "3"): ("0.4527389213077616", "0.09499999999999975"),
     ("0.1", "0.0", "7"): ("0.04327358945353054", "0.09499999999999982"),
@@ -327,7 +328,10 @@ BEFORE_MEASURES = {
 def test_measures_give_the_per_run_numbers_of_the_code_before_them(tiny_sweep: tuple[str, Path]) -> None:
     _, out = tiny_sweep
     found = {(r["epsilon"], r["delay.max"], r["seed"]): (r["lambda2_min"], r["mean_speed"]) for r in read_runs(out)}
-    assert found == BEFORE_MEASURES
+    assert found.keys() == BEFORE_MEASURES.keys()
+    for run, (lambda2_min, mean_speed) in found.items():
+        assert float(lambda2_min) == pytest.approx(float(BEFORE_MEASURES[run][0]), rel=1e-12, abs=0.0)
+        assert mean_speed == BEFORE_MEASURES[run][1]
 
 
 FOO_SCRIPT = """
