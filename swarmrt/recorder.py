@@ -73,6 +73,8 @@ def run_summary(
         "packets_malformed": robot_counts.get("packets_malformed", 0),
         "messages_dropped_oversize": robot_counts.get("messages_dropped_oversize", 0),
         "script_errors": robot_counts.get("script_errors", 0),
+        # Queued by the robots and never sent: a backlog that grows with the run (RobotRuntime.counters).
+        "messages_waiting": robot_counts.get("messages_waiting", 0),
         "failed_robots": sorted(failed_robots),
         "lambda2_final": past_round_off(lambda2[-1]) if lambda2 else None,
         "lambda2_min": past_round_off(min(lambda2)) if lambda2 else None,

@@ -78,9 +78,9 @@ CASES = {
 }
 
 GOLDEN = {
-    "gossip": "822937ae50717c2a20fbc85affe977b5edc5faf7b7da5a64bc76e4fc3f5a2789",
-    "ideal": "fa9bcc07dc0a69c2a8bafeadf35448fccba27e515a3b012e2d67303c68d9ba8c",
-    "noisy": "2bf440f2f09562c14393acfbe6a3255a74b16d18baeee4dd87aed5cc94151e6e",
+    "gossip": "51015a4f49a4c63d62035e40383efe5bb32b1f2ab86a0df036d4e61365b78d61",
+    "ideal": "a7616843d309ec6ae2d3ff7436598d0d23ebe2439e1efb240b05a4431c4e2bcc",
+    "noisy": "06711e98dbb5afbf8817585341359c140048a1e0532b8737916de7b5e7232837",
 }
 
 

@@ -184,6 +184,22 @@ def test_resetting_the_driver_calls_each_robots_reset_hook(tmp_path: Path) -> No
     assert sim.summary()["steps"] == 2
 
 
+def test_the_summary_counts_the_messages_robots_queued_and_never_sent(tmp_path: Path) -> None:
+    # 300 broadcasts a step do not fit a 1024-byte packet: the out-queue grows with the run, as Buzz's.
+    flood = make_script(tmp_path, "def step(robot):\n    for i in range(300):\n        robot.neighbors.broadcast('x', i)\n")
+    waiting = {}
+    for duration in (2.0, 4.0):
+        sim = LockstepSim(flood, validate({**line_config(3), "run": {"robots": 3, "duration": duration}}), Recorder(events_to=None))
+        summary = sim.run(progress=False)
+        waiting[duration] = summary["messages_waiting"]
+        assert waiting[duration] == sum(len(runtime.outbox) for runtime in sim.runtimes) == sum(
+            stats.get("messages_waiting", 0) for stats in sim.robot_stats())
+    assert waiting[4.0] > 1.9 * waiting[2.0] > 0
+    fits = make_script(tmp_path, "def step(robot):\n    robot.neighbors.broadcast('x', 1)\n", "fits.py")
+    sim = run(fits, line_config(3))
+    assert sim.summary()["messages_waiting"] == 0 and all("messages_waiting" not in stats for stats in sim.robot_stats())
+
+
 def test_sim_and_launch_write_one_summary() -> None:
     from swarmrt.drivers.live.launcher import Launch
 

@@ -245,10 +245,10 @@ class LockstepSim:
             self._robot_workers.close()
 
     def robot_stats(self) -> list[dict[str, int]]:
-        """Each robot's counters (RobotRuntime.stats), in id order, wherever the robots run."""
+        """Each robot's counters (RobotRuntime.counters), in id order, wherever the robots run."""
         if self._robot_workers is not None:
             return self._robot_workers.stats()
-        return [dict(runtime.stats) for runtime in self.runtimes]
+        return [runtime.counters() for runtime in self.runtimes]
 
     def summary(self) -> dict[str, Any]:
         robot_stats = defaultdict(int)

@@ -290,7 +290,7 @@ class RobotWorkers:
         return sorted(failed for reply in self._request(("finish",)) for failed in reply)
 
     def stats(self) -> list[dict[str, int]]:
-        """Each robot's counters (RobotRuntime.stats), in id order; empty once an error stopped the workers."""
+        """Each robot's counters (RobotRuntime.counters), in id order; empty once an error stopped the workers."""
         if self.broken:
             return [{} for _ in range(self.robots)]
         by_robot = {robot: stats for reply in self._request(("stats",)) for robot, stats in reply}
@@ -373,7 +373,7 @@ class _Worker:
         return close_group(self.runtimes)
 
     def stats(self) -> list[tuple[int, dict[str, int]]]:
-        return [(i, dict(runtime.stats)) for i, runtime in self.runtimes.items()]
+        return [(i, runtime.counters()) for i, runtime in self.runtimes.items()]
 
 
 def step_group(runtimes: Mapping[int, RobotRuntime] | Sequence[RobotRuntime], stepping: list[int], times: list[float],

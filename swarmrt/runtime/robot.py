@@ -144,6 +144,14 @@ class RobotRuntime:
             except (Exception, SystemExit):
                 self._fail()
 
+    def counters(self) -> dict[str, int]:
+        """`stats`, plus `messages_waiting`: the messages queued and not yet sent, when there are any.
+        Sent at the end of a run, they are what the swarm never heard: a script that queues more
+        than its packets carry (link.packet_bytes) sees it grow with the run. PUTs and queries
+        replace the waiting message of their key, so only broadcasts grow without bound, as in Buzz."""
+        waiting = len(self.outbox)
+        return {**self.stats, "messages_waiting": waiting} if waiting else dict(self.stats)
+
     def take_logs(self) -> list[tuple[str, Any]]:
         """The (name, value) pairs the script logged since the last call."""
         logs, self.logs = self.logs, []

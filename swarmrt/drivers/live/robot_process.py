@@ -225,7 +225,7 @@ class RobotProcess:
     def status(self) -> dict[str, Any]:
         """This robot's counters and runtime stats (what the launcher sums into the summary), and who it is (process, Zenoh session)."""
         body = self.body.counters() if self.body is not None else {}
-        return {**self.counters, **body, **self.runtime.stats, "time": self.runtime.time, "failure": self.runtime.failure,
+        return {**self.counters, **body, **self.runtime.counters(), "time": self.runtime.time, "failure": self.runtime.failure,
                 "failure_time": self._failure_time,
                 "body_fault": self._body_fault, "pid": str(os.getpid()), "session": self._session_id}
 
