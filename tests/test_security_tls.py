@@ -220,7 +220,7 @@ def test_a_secure_launch_listens_on_plain_loopback_only(keys, monkeypatch, capsy
     monkeypatch.setattr(zenoh, "open", lambda *a, **k: pytest.fail("opened a session"))
     for endpoint in ("tcp/192.0.2.10:7447", "tls/127.0.0.1:7447"):
         assert main(["launch", "gossip", "--robots", "2", "--secure", str(keys.users), "--listen", endpoint]) == 2
-        assert "a secure launch runs all its processes on this machine" in capsys.readouterr().err
+        assert "a secure launch's hub listens on plain loopback only" in capsys.readouterr().err
 
 
 def test_a_robot_may_watch_the_hubs_liveliness_and_no_other_robots(keys):
