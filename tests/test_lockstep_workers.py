@@ -207,12 +207,16 @@ def test_workers_out_of_range_are_refused(workers: int) -> None:
         LockstepSim(Script.load(SCRIPTS.path("gossip")), config, workers=workers)
 
 
-def test_robots_split_into_equal_bands_of_starting_x() -> None:
+def test_robots_split_into_bands_of_starting_x_the_locksteps_own_the_smaller() -> None:
     xs = np.array([5.0, 0.1, 3.0, 2.0, 4.0, 0.5, 1.0])
-    groups = split_by_x(xs, 3)
+    groups = split_by_x(xs, 3, first_share=1.0)
     assert sorted(i for group in groups for i in group) == list(range(7))
-    assert [len(group) for group in groups] == [3, 2, 2]
-    assert [sorted(xs[group].tolist()) for group in groups] == [[0.1, 0.5, 1.0], [2.0, 3.0], [4.0, 5.0]]
+    assert [len(group) for group in groups] == [2, 3, 2]
+    assert [sorted(xs[group].tolist()) for group in groups] == [[0.1, 0.5], [1.0, 2.0, 3.0], [4.0, 5.0]]
+    # The lockstep's own group is the smaller (it records while the workers step), never empty.
+    assert [len(group) for group in split_by_x(np.arange(200.0), 2)] == [89, 111]
+    assert [len(group) for group in split_by_x(np.arange(3.0), 3)] == [1, 1, 1]
+    assert [len(group) for group in split_by_x(np.arange(5.0), 4, first_share=0.1)] == [1, 1, 1, 2]
 
 
 # Every robot marks the file once it has stepped five times: the run is under way on every process.

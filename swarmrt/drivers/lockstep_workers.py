@@ -1,7 +1,7 @@
 """A lockstep run's robots on several processes: the same run, bit for bit, on more cores.
 
 `LockstepSim(workers=W)` splits the robots into W fixed groups by their starting x (radio
-neighbours then mostly share a group). The lockstep process keeps group 0; each other group
+neighbours then mostly share a group). The lockstep process keeps group 0, the smaller; each other group
 lives in a worker process running `python -m swarmrt.drivers.lockstep_workers`, so W
 processes step robots in all. Only the robots' steps move: the world, the radio, the metrics
 and the recorder stay in the lockstep process. At each grid point it sends every worker its
@@ -78,10 +78,23 @@ def _read(stream: IO[bytes]) -> Any:
     return pickle.loads(frame)
 
 
-def split_by_x(xs: np.ndarray, workers: int) -> list[list[int]]:
-    """Robot indices in `workers` groups of (nearly) equal size, each a band of starting x."""
+# The lockstep process steps group 0 while it also computes the swarm metrics and records (it
+# overlaps the workers' steps: LockstepSim._record_swarm), and its robots step slower there (a
+# bigger process: 0.36-0.39 ms a robot against a worker's 0.32-0.36, gossip at N = 200), so group 0
+# is the smaller: this share of what each worker gets. At equal halves, per tick, the lockstep's
+# group took 36 ms + 4 ms of its own, the worker's 32 ms, and the worker then waited 7-9 ms for the
+# lockstep to read its reply; at 0.8 (89 and 111 robots) it waited 4 ms, at 0.7 the lockstep waited.
+LOCKSTEP_SHARE = 0.8
+
+
+def split_by_x(xs: np.ndarray, workers: int, first_share: float = LOCKSTEP_SHARE) -> list[list[int]]:
+    """Robot indices in `workers` groups, each a band of starting x: group 0 `first_share` of the
+    size of each other (rounded; every group at least one robot, given as many robots as groups)."""
     order = np.argsort(xs, kind="stable")
-    return [sorted(group.tolist()) for group in np.array_split(order, workers)]
+    shares = np.cumsum([first_share] + [1.0] * (workers - 1))
+    ends = np.rint(shares / shares[-1] * len(order)).astype(np.int64)
+    ends = np.clip(ends, np.arange(1, workers + 1), len(order) - np.arange(workers - 1, -1, -1))
+    return [sorted(group.tolist()) for group in np.split(order, ends[:-1])]
 
 
 class RobotWorkers:
