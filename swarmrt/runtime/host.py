@@ -6,6 +6,7 @@ the runtime, and this page is the whole contract between them.
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Sequence
 from typing import Any, Protocol, runtime_checkable
 
@@ -25,6 +26,7 @@ class Host(Protocol):
     time: float  # s, the time of the step being run
     step_count: int  # the step being run, from 0
     swarms: SwarmMembership
+    stats: Counter[str]  # this robot's counters: a service counts what it drops there
 
     def send(self, message: Message, replaces: Any = None, best_effort: bool = False, encoded: bytes | None = None,
              entry: Any = None) -> None:
@@ -32,8 +34,9 @@ class Host(Protocol):
         ...
 
     def relay(self, vid: int, keys: tuple, indices: list[int], start: int, messages: tuple[Message, ...],
-              encoded: Sequence[bytes | None], entries: tuple, put_type: type | None = None) -> None:
-        """Queue, best effort, the PUTs a stigmergy stored from a received run (`RobotRuntime.relay`)."""
+              encoded: Sequence[bytes | None], entries: tuple, put_type: type | None = None) -> int:
+        """Queue, best effort, the PUTs a stigmergy stored from a received run; how many were too large
+        to queue (`Outbox.relay`)."""
         ...
 
     def next_query_serial(self) -> int:

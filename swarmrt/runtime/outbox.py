@@ -15,6 +15,7 @@ lets each receiver skip the copies it already holds in bulk.
 
 from __future__ import annotations
 
+import functools
 import itertools
 from collections.abc import Hashable, Sequence
 from operator import itemgetter
@@ -94,6 +95,14 @@ class Outbox:
         self.sent: Packet | None = None
         self._lane_of: dict[Hashable, int] = {}
         self._serial = itertools.count()
+        # relay(vid, keys, indices, start, messages, encoded, entries, put_type=None) -> dropped: queue the
+        # PUTs of stigmergy `vid` a robot stored from a received run and floods on: for each i of
+        # `indices`, push(messages[start + i], (vid, keys[i]), encoded[start + i], entries[i]), in order.
+        # With `put_type` (StigPut) the messages are raw PUTs (a lazy run, `decode_packet`), each pushed
+        # as put_type(raw[1:]). Returns how many were over the message limit and not queued (a relay is
+        # best effort). Bound to this outbox's lanes once: every received run calls it, with no Python
+        # frame in between where the speedups are built.
+        self.relay = functools.partial(queue_relays, self._lanes, self._lane_of, _PUT_LANE, self.max_message_bytes, _pack)
 
     def push(self, message: Message, replaces: Hashable | None = None, encoded: bytes | None = None, entry: Any = None) -> int:
         """Queue `message`; with `replaces`, drop any waiting message queued under the same key.
@@ -117,14 +126,6 @@ class Outbox:
             _enqueue(self._lanes, self._lane_of, lane, replaces, (encoded, message, entry))
         return len(encoded)
 
-    def relay(self, vid: int, keys: tuple, indices: list[int], start: int, messages: tuple[Message, ...],
-              encoded: Sequence[bytes | None], entries: tuple, put_type: type | None = None) -> int:
-        """Queue the PUTs of stigmergy `vid` a robot stored from a received run and floods on: for each i of
-        `indices`, push(messages[start + i], (vid, keys[i]), encoded[start + i], entries[i]), in order.
-        With `put_type` (StigPut), the messages are raw PUTs (a lazy run, `decode_packet`), each pushed as
-        put_type(raw[1:]). Returns how many were over the message limit and not queued (a relay is best effort)."""
-        return queue_relays(self._lanes, self._lane_of, _PUT_LANE, self.max_message_bytes, _pack, vid, keys, indices, start,
-                            messages, encoded, entries, put_type)
 
     def __len__(self) -> int:
         return sum(len(lane) for lane in self._lanes)

@@ -88,6 +88,7 @@ class RobotRuntime:
         self.swarms = Swarms(self)
         self.stigmergies: dict[int, VirtualStigmergy] = {}
         self.outbox = Outbox(self.packet_bytes)
+        self.relay = self.outbox.relay  # the Host's relay: the stigmergies queue their stored runs' relays straight into it
         self.command: Command = STOP
         self.logs: list[tuple[str, Any]] = []
         self.sent: Packet | None = None  # the last packet sent, as its receivers decode it
@@ -175,13 +176,6 @@ class RobotRuntime:
             if not best_effort:
                 raise
             self.stats["messages_dropped_oversize"] += 1
-
-    def relay(self, vid: int, keys: tuple, indices: list[int], start: int, messages: tuple[Message, ...],
-              encoded: Sequence[bytes | None], entries: tuple, put_type: type | None = None) -> None:
-        """Queue, best effort, the PUTs a stigmergy stored from a received run (`Outbox.relay`)."""
-        dropped = self.outbox.relay(vid, keys, indices, start, messages, encoded, entries, put_type)
-        if dropped:  # a counter that never moved stays out of the stats, as with send
-            self.stats["messages_dropped_oversize"] += dropped
 
     def next_query_serial(self) -> int:
         self._query_serial += 1

@@ -214,7 +214,9 @@ class VirtualStigmergy:
             put_type = None
         self._present += present_change
         if stored:
-            self._host.relay(self.vid, keys, stored, start, messages, encoded, stored_entries, put_type)
+            dropped = self._host.relay(self.vid, keys, stored, start, messages, encoded, stored_entries, put_type)
+            if dropped:  # a counter that never moved stays out of the stats, as with the host's send
+                self._host.stats["messages_dropped_oversize"] += dropped
         if stop < len(keys):
             remote = _new_tuple(Entry, raw[stop][3:]) if entries is None else entries[stop]
             self._conflict(keys[stop], self.entries[keys[stop]], remote)
