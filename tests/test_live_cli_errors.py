@@ -46,3 +46,52 @@ def test_a_usage_error_of_a_live_command_is_one_line(capsys):
     assert exit_.value.code == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "swarmrt robot: error: argument --id: invalid int value: 'x' (see swarmrt robot --help)" in err
+
+
+@pytest.fixture(scope="module")
+def keys(tmp_path_factory: pytest.TempPathFactory):
+    from swarmrt.keys import lab
+
+    return lab.init(tmp_path_factory.mktemp("lab") / "keys", robots=2)  # its hub's certificate names 127.0.0.1 and localhost
+
+
+_HUB_FILES = ["--tls-ca", "{hub}/ca.crt", "--tls-cert", "{hub}/hub.crt", "--tls-key", "{hub}/hub.key"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--tls-ca", "{hub}/ca.crt"], "--tls-ca needs --secure: an encrypted link still needs its users and access control"),
+        (["--mtls"], "--mtls needs --secure: an encrypted link still needs its users and access control"),
+        (["--listen", "tls/127.0.0.1:7447"], "--listen tls/127.0.0.1:7447 needs --secure USERS: a TLS hub still needs its users and access control"),
+        (["--secure", "{users}", *_HUB_FILES],
+         "--tls-ca, --tls-cert, --tls-key and --mtls are for a tls/ --listen, and --listen tcp/127.0.0.1:7447 is not one: "
+         "give --listen tls/ADDRESS:PORT for robots on other machines, or leave them out"),
+        (["--secure", "{users}", "--listen", "tls/127.0.0.1:7447", "--tls-ca", "{hub}/ca.crt", "--mtls"],
+         "--listen tls/127.0.0.1:7447 needs the hub's certificate: --tls-ca, --tls-cert and --tls-key (hub/ca.crt, hub/hub.crt, "
+         "hub/hub.key from `swarmrt keys init`); without them a secure launch's hub listens on plain loopback only (tcp/127.0.0.1:PORT)"),
+        (["--secure", "{users}", "--listen", "tcp/hub.example:7447"],
+         "--listen tcp/hub.example:7447: a secure launch's hub listens on plain loopback only (tcp/127.0.0.1:PORT), where its own "
+         "processes are; for robots on other machines listen on tls/hub.example:7447 with --tls-ca, --tls-cert and --tls-key (from "
+         "`swarmrt keys init DIR --san hub.example`), or reach a loopback hub through an SSH tunnel (docs/hub.md)"),
+        (["--secure", "{users}", "--listen", "tls/hub.example:7447", *_HUB_FILES],
+         "--listen tls/hub.example:7447: the hub's certificate {hub}/hub.crt names 127.0.0.1, localhost, not hub.example, and a robot "
+         "dialling hub.example refuses it: listen on a name it has, or renew it with `swarmrt keys rotate DIR hub --san hub.example`"),
+        (["--secure", "{users}", "--listen", "tls/127.0.0.1:7447", "--mtls", *_HUB_FILES[:2], "--tls-cert", "{alone}/hub/hub.crt",
+          "--tls-key", "{alone}/hub/hub.key"],
+         "--mtls: the launch's own processes show their certificates too, from the key directory of --tls-cert (DIR/<user>/ "
+         "beside DIR/hub/, as `swarmrt keys init` writes it), and {alone}/robot0/client.crt is missing"),
+    ],
+)
+def test_a_bad_tls_option_of_a_launch_is_named(argv, message, keys, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(zenoh, "open", lambda *a, **k: pytest.fail("opened a session"))
+    alone = tmp_path / "alone"  # the hub's files without the key directory's other roles
+    (alone / "hub").mkdir(parents=True)
+    for name in ("hub.crt", "hub.key"):
+        (alone / "hub" / name).write_bytes((keys.hub / name).read_bytes())
+
+    def placed(text: str) -> str:
+        return text.replace("{hub}", str(keys.hub)).replace("{users}", str(keys.users)).replace("{alone}", str(alone))
+
+    assert live_cli.main(["launch", "gossip", "--robots", "2", *map(placed, argv)]) == 2
+    assert capsys.readouterr().err == f"swarmrt: error: {placed(message)}\n"

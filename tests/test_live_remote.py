@@ -46,7 +46,8 @@ def _remote_robot(hint: str, robot: int, cwd: Path) -> subprocess.Popen:
     """The launcher's printed command for `robot`, run as the user would (`swarmrt` is this interpreter's CLI)."""
     command = shlex.split(hint)
     assert command[:4] == ["swarmrt", "robot", "--id", "ID"], hint
-    return subprocess.Popen([*LIVE_CLI, "robot", "--id", str(robot), *command[4:]], cwd=cwd,
+    own = [arg.replace("robotID", f"robot{robot}") for arg in command[4:]]  # a secure launch's files of robot ID, e.g. robotID/auth.txt
+    return subprocess.Popen([*LIVE_CLI, "robot", "--id", str(robot), *own], cwd=cwd,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
@@ -170,3 +171,75 @@ def test_remote_robots_and_a_robots_file_do_not_mix():
 
     with pytest.raises(ValueError, match="a mixed launch"):
         Launch(GOSSIP, validate({}), status_to=None, robots_file=RobotsFile.model_construct(), remote=[0])
+
+
+@pytest.mark.parametrize("mutual", [False, True], ids=["tls", "mtls"])
+def test_a_secure_launch_takes_its_remote_robot_over_tls_and_its_own_processes_on_loopback(tmp_path, mutual):
+    from swarmrt.keys import lab
+
+    keys = lab.init(tmp_path / "lab-keys", robots=3)  # names the hub 127.0.0.1 and localhost
+    endpoint, out = f"tls/127.0.0.1:{free_loopback_port()}", tmp_path / "out"
+    # The launch as `swarmrt keys init` prints it, on a free port (and without --mtls for plain TLS).
+    manifest = lab.manifest(keys, hub_host="127.0.0.1").replace("\\\n", "")
+    [printed_launch] = [line for line in manifest.splitlines() if line.strip().startswith("swarmrt launch SCRIPT ")]
+    given = [arg for arg in shlex.split(printed_launch.replace("tls/127.0.0.1:7447", endpoint)) if mutual or arg != "--mtls"]
+    assert ("--mtls" in given) == mutual and given[:3] == ["swarmrt", "launch", "SCRIPT"] and "IDS" in given
+    command = [sys.executable, "-m", "swarmrt.cli", "launch", str(GOSSIP), *("2" if arg == "IDS" else arg for arg in given[3:]),
+               "--duration", "3", "--set", "world.layout=\"explicit\"", "--set", "world.positions=[[0.0, 0.0], [0.3, 0.0], [0.6, 0.0]]",
+               "--out", str(out)]
+    launcher = subprocess.Popen(command, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err: list[str] = []
+    printed: list[str] = []
+    readers = [_lines(launcher.stderr, err), _lines(launcher.stdout, printed)]
+    remote = None
+    try:
+        assert wait_for(lambda: any("waiting for remote robot 2 (" in line for line in err), timeout=60), "".join(err)
+        [hint] = [line.strip() for line in err if line.startswith("  swarmrt robot --id ID ")]
+        client = "--tls-cert robotID/client.crt --tls-key robotID/client.key"
+        assert f"--hub {endpoint} " in hint and "--auth robotID/auth.txt --tls-ca robotID/ca.crt" in hint
+        assert (client in hint) == mutual, hint
+        # Run from the key directory: the command names robot2/, as `swarmrt keys init` wrote it.
+        remote = _remote_robot(hint, 2, keys.root)
+        assert launcher.wait(timeout=60) == 0, "".join(err)
+        assert remote.wait(timeout=20) == 0  # it took the launch's start and duration over TLS
+        for reader in readers:
+            reader.join(timeout=10)
+    finally:
+        if remote is not None and remote.poll() is None:
+            remote.kill()
+            remote.wait()
+        if launcher.poll() is None:
+            os.killpg(launcher.pid, signal.SIGKILL)
+            launcher.wait()
+    assert f"swarmrt launch {GOSSIP}: 3 robots (2 remote)" in "".join(printed)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["live_remote_robots"] == [2] and summary["live_robots_reported"] == 3 and summary["live_remote_lost"] == {}
+    with open(out / "metrics.csv") as handle:
+        known = {int(row["robot"]): int(row["value"]) for row in csv.DictReader(handle) if row["name"] == "known_keys"}
+    assert known == {0: 3, 1: 3, 2: 3}  # gossip crossed both ways between the loopback robots and the TLS one
+
+
+@pytest.mark.parametrize("mutual", [False, True], ids=["tls", "mtls"])
+def test_a_tls_launch_s_own_processes_reach_the_hub_on_loopback_or_with_their_certificates(tmp_path, mutual):
+    import tomllib
+
+    from swarmrt.drivers.live.session import Tls
+    from swarmrt.keys import lab
+
+    keys = lab.init(tmp_path / "lab-keys", robots=3)
+    endpoint = f"tls/127.0.0.1:{free_loopback_port()}"
+    tls = Tls(keys.hub / "ca.crt", keys.hub / "hub.crt", keys.hub / "hub.key", mutual=mutual)
+    launch = Launch(GOSSIP, validate({"run": {"robots": 3}}), endpoint=endpoint, status_to=None, secure=keys.users, remote=[2], tls=tls)
+    listen = tomllib.loads(launch._hub_file.read_text())["hub"]["listen"]
+    hub = launch.command("hub")
+    assert hub[hub.index("--tls-cert") + 1] == str(keys.hub / "hub.crt") and ("--mtls" in hub) == mutual
+    robot = launch.command("robot", 0)
+    if mutual:  # every link shows a certificate: no plain port, each process its own user's
+        assert listen == [endpoint] and launch.local_endpoint == endpoint
+        assert robot[robot.index("--tls-cert") + 1] == str((keys.role("robot0") / "client.crt").resolve())
+        assert launch._client_tls["observer"].cert == (keys.role("observer") / "client.crt").resolve()
+    else:
+        assert listen == [endpoint, launch.local_endpoint] and launch.local_endpoint.startswith("tcp/127.0.0.1:")
+        assert "--tls-ca" not in robot and "--tls-cert" not in robot
+    assert robot[robot.index("--hub") + 1] == launch.local_endpoint
+    assert launch.remote_command(2).startswith(f"swarmrt robot --id 2 gossip --hub {endpoint} ")

@@ -186,15 +186,22 @@ def manifest(lab: LabDir, hub_host: str = "HUB") -> str:
         folder = root / role
         return f"--hub {hub} --auth {folder}/auth.txt --tls-ca {folder}/ca.crt --tls-cert {folder}/client.crt --tls-key {folder}/client.key"
 
+    count = max(int(r[5:]) for r in robots) + 1 if robots else 0
+    hub_files = f"--tls-ca {lab.hub}/ca.crt --tls-cert {lab.hub}/hub.crt --tls-key {lab.hub}/hub.key --mtls"
     lines = [
         f"Key directory {root} (secret files are mode 0600; copy them with scp or a USB stick, never by e-mail or chat).",
         "",
         f"Keep offline (only `swarmrt keys rotate` needs it): {lab.ca / 'ca.key'}",
         "",
         f"Hub machine: copy {lab.hub}/ (ca.crt, hub.crt, hub.key, users.txt), then run",
-        f"  swarmrt hub --listen tls/{hub_host}:7447 --robots {max(int(r[5:]) for r in robots) + 1 if robots else 0} "
-        f"--secure {lab.users} \\",
-        f"    --tls-ca {lab.hub}/ca.crt --tls-cert {lab.hub}/hub.crt --tls-key {lab.hub}/hub.key --mtls",
+        f"  swarmrt hub --listen tls/{hub_host}:7447 --robots {count} --secure {lab.users} \\",
+        f"    {hub_files}",
+        "",
+        "Or one launch on the hub machine (the hub, the world and every robot but the --remote ones, which are started by hand",
+        "elsewhere): copy hub/ and, beside it (--mtls takes its processes' certificates from there), world/, observer/ and",
+        "the robot<r>/ of the robots it runs; each remote robot's machine gets its robot<r>/ and runs the command the launch prints",
+        f"  swarmrt launch SCRIPT --robots {count} --remote IDS --listen tls/{hub_host}:7447 --secure {lab.users} \\",
+        f"    {hub_files}",
         "",
         "Each Khepera IV r: copy robot<r>/agent.key only (the agent's --key-file), e.g.",
         f"  scp {root}/robot0/agent.key root@kh4-00:swarmrt-agent.key   # then: swarmrt-agent --key-file swarmrt-agent.key",

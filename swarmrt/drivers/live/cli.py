@@ -336,6 +336,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
             robots_file.check_world_kind(config.world.kind)
         except ValueError as error:
             raise ConfigError(f"{args.robots_file}: {error}") from None
+    tls = _hub_tls(args)
     remote = [] if args.remote is None else remote_ids(args.remote, config.run.robots)
     if args.remote_timeout is not None and (args.remote is None or not args.remote_timeout > 0):
         raise ConfigError(f"--remote-timeout {args.remote_timeout:g}: " + ("a time in s, > 0" if args.remote is not None else
@@ -344,9 +345,9 @@ def cmd_launch(args: argparse.Namespace) -> int:
     try:
         launch = Launch(args.script, config, hub_link=hub_link, endpoint=args.listen, swarm=args.swarm, rrd=rrd,
                         viewer_urls=start_viewers(args), secure=args.secure, robots_file=robots_file,
-                        remote=remote, remote_args=_remote_args(args), remote_timeout=args.remote_timeout or REMOTE_TIMEOUT)
-    except (OSError, ValueError) as error:
-        raise ConfigError(f"--secure: {error}") from None
+                        remote=remote, remote_args=_remote_args(args), remote_timeout=args.remote_timeout or REMOTE_TIMEOUT, tls=tls)
+    except ValueError as error:  # each names its option
+        raise ConfigError(str(error)) from None
     signal.signal(signal.SIGTERM, _interrupt)  # a launcher told to stop ends its run like Ctrl-C: children, collector, summary
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: where every thread of a stuck launcher is
     try:
@@ -490,7 +491,9 @@ def add_launch_options(launch: argparse.ArgumentParser) -> None:
     """The options of `swarmrt launch` (also those of `swarmrt demo`, a launch with its script chosen)."""
     add_run_options(launch)
     launch.add_argument("--hub-config", type=file_or_builtin(HUB_PROFILES), help="take the radio from a hub profile (a file, or a built-in such as `lab`) instead of the run's [link]")
-    launch.add_argument("--listen", default=DEFAULT_ENDPOINT, help=f"the hub's endpoint (default {DEFAULT_ENDPOINT})")
+    launch.add_argument("--listen", default=DEFAULT_ENDPOINT,
+                        help=f"the hub's endpoint (default {DEFAULT_ENDPOINT}); with --secure, plain loopback or tls/ADDRESS:PORT "
+                             "with the --tls-* files, where the hub also listens on a loopback port of its own for this launch")
     launch.add_argument("--swarm", default=DEFAULT_SWARM, help="swarm name")
     launch.add_argument("--secure", type=Path, metavar="DICTIONARY",
                         help="run the hub with --secure DICTIONARY; robots, world and launcher log in as robot<r>, world*, observer*")
@@ -501,6 +504,10 @@ def add_launch_options(launch: argparse.ArgumentParser) -> None:
                              "ENDPOINT`, no --start): the launch runs the others and starts when these are up too (docs/hub.md)")
     launch.add_argument("--remote-timeout", type=float, metavar="S",
                         help=f"give up when a --remote robot is not up after this long (default {REMOTE_TIMEOUT:g} s)")
+    _tls_options(launch, "the hub's")
+    launch.add_argument("--mtls", action="store_true",
+                        help="mutual TLS: the hub refuses clients without a lab certificate; this launch's processes show theirs, "
+                             "from the key directory holding --tls-cert (DIR/hub/hub.crt: DIR/<user>/client.crt, client.key)")
     add_sink_options(launch)
 
 

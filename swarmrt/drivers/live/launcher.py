@@ -31,10 +31,20 @@ remote ones, started by hand elsewhere without `--start` (`remote_command`), unt
 The launcher did not start them, so it knows them only by their liveliness tokens: a
 remote robot whose token goes away before the run's end is reported as gone
 (`live_remote_lost`), and at the end the launcher waits for their last reports.
+
+A secure launch (`secure`) listens on plain loopback only, unless it is given the hub's TLS
+files (`tls`, `swarmrt launch --secure USERS --listen tls/ADDR:PORT --tls-ca ... --tls-cert ...
+--tls-key ...`): then the hub listens on that tls/ endpoint for the processes of other
+machines (the remote robots) and, beside it, on a plain loopback port of its own for the
+launch's processes and the launcher (a secure hub takes plain links on loopback only). With
+mutual TLS (`tls.mutual`) every link must show a certificate, so there is no plain port: the
+launch's processes dial the tls/ endpoint too, each with its role's certificate from the key
+directory `swarmrt keys init` wrote (`mtls_files`).
 """
 
 from __future__ import annotations
 
+import ipaddress
 import os
 import shlex
 import signal
@@ -62,7 +72,8 @@ from swarmrt.drivers.live.mocap_process import MOCAP
 from swarmrt.drivers.live.observer import Observer
 from swarmrt.drivers.live.process import LAUNCHER_PID_ENV
 from swarmrt.drivers.live.security import is_loopback, launch_credentials
-from swarmrt.drivers.live.session import DEFAULT_ENDPOINT, DEFAULT_SWARM, HUB, Keys, open_client, robot_id_of
+from swarmrt.drivers.live.session import (DEFAULT_ENDPOINT, DEFAULT_SWARM, HUB, Keys, Tls, free_loopback_port, open_client,
+                                          robot_id_of)
 from swarmrt.drivers.live.robots_file import RobotsFile
 from swarmrt.drivers.live.world_process import WORLD
 from swarmrt.recorder import Packets, Recorder, Sink, run_summary
@@ -125,12 +136,84 @@ def _remote_said(ids: Collection[int]) -> str:
     return f"remote robot{'s' if len(ids) > 1 else ''} {id_ranges(ids)}"
 
 
+def _host(endpoint: str) -> str:
+    """The host of a Zenoh endpoint `proto/host:port`, an IP address in its normal form."""
+    host = endpoint.partition("/")[2].split("?")[0].split("#")[0].rpartition(":")[0].strip("[]")
+    try:
+        return str(ipaddress.ip_address(host))
+    except ValueError:
+        return host
+
+
+def _certificate_names(cert: Path) -> list[str]:
+    """The host names and addresses a server certificate is valid for (ValueError for a file that is not one)."""
+    from cryptography import x509
+
+    from swarmrt.keys import pki  # cryptography: only a TLS launch needs it
+
+    try:
+        return pki.server_names(x509.load_pem_x509_certificate(Path(cert).read_bytes()))
+    except x509.ExtensionNotFound:
+        return []
+    except (OSError, ValueError) as error:
+        raise ValueError(f"--tls-cert {cert}: not a PEM certificate ({error})") from None
+
+
+def check_listen(endpoint: str, secure: bool, tls: Tls | None) -> None:
+    """ValueError, naming the option and the fix, for a launch's --listen and hub TLS files that do not go together.
+
+    A secure launch listens on plain loopback, or on tls/ with the hub's certificate; that
+    certificate must name the host of the endpoint, which the remote robots dial and check.
+    """
+    address = endpoint.partition("/")[2]
+    if endpoint.startswith("tls/"):
+        if not secure:
+            raise ValueError(f"--listen {endpoint} needs --secure USERS: a TLS hub still needs its users and access control")
+        if tls is None or tls.cert is None:
+            raise ValueError(f"--listen {endpoint} needs the hub's certificate: --tls-ca, --tls-cert and --tls-key (hub/ca.crt, "
+                             "hub/hub.crt, hub/hub.key from `swarmrt keys init`); without them a secure launch's hub listens on "
+                             "plain loopback only (tcp/127.0.0.1:PORT)")
+        names, host = _certificate_names(tls.cert), _host(endpoint)
+        if host not in names:
+            raise ValueError(f"--listen {endpoint}: the hub's certificate {tls.cert} names {', '.join(names) or 'no host'}, not {host}, "
+                             f"and a robot dialling {host} refuses it: listen on a name it has, or renew it with "
+                             f"`swarmrt keys rotate DIR hub --san {host}`")
+    elif tls is not None:
+        raise ValueError(f"--tls-ca, --tls-cert, --tls-key and --mtls are for a tls/ --listen, and --listen {endpoint} is not one: "
+                         f"give --listen tls/ADDRESS:PORT for robots on other machines, or leave them out")
+    elif secure and not is_loopback(endpoint):
+        raise ValueError(
+            f"--listen {endpoint}: a secure launch's hub listens on plain loopback only (tcp/127.0.0.1:PORT), where its own "
+            f"processes are; for robots on other machines listen on tls/{address} with --tls-ca, --tls-cert and --tls-key "
+            f"(from `swarmrt keys init DIR --san {_host(endpoint)}`), or reach a loopback hub through an SSH tunnel (docs/hub.md)"
+        )
+
+
+def mtls_files(tls: Tls, users: Mapping[str, str]) -> dict[str, Tls]:
+    """{role: its client TLS files} for a hub with mutual TLS, for `users` {role: user}: from the key directory that holds
+    the hub's certificate (`swarmrt keys init`: DIR/hub/hub.crt, DIR/<user>/client.crt, client.key, the certificate named
+    as the user, as access control wants); ValueError naming a missing file."""
+    assert tls.cert is not None
+    root = Path(tls.cert).resolve().parent.parent
+    files = {role: (root / user / "client.crt", root / user / "client.key") for role, user in users.items()}
+    missing = next((path for pair in files.values() for path in pair if not path.is_file()), None)
+    if missing is not None:
+        raise ValueError(f"--mtls: the launch's own processes show their certificates too, from the key directory of --tls-cert "
+                         f"(DIR/<user>/ beside DIR/hub/, as `swarmrt keys init` writes it), and {missing} is missing")
+    return {role: Tls(tls.ca, cert, key) for role, (cert, key) in files.items()}
+
+
 def _without_none(value: Any) -> Any:
     if isinstance(value, dict):
         return {key: _without_none(item) for key, item in value.items() if item is not None}
     if isinstance(value, list):
         return [_without_none(item) for item in value]
     return value
+
+
+def _tls_args(tls: Tls) -> list[str]:
+    """The --tls-* options of a process's command line for these files."""
+    return ["--tls-ca", str(tls.ca), *(["--tls-cert", str(tls.cert), "--tls-key", str(tls.key)] if tls.cert is not None else [])]
 
 
 @dataclass
@@ -202,6 +285,7 @@ class Launch:
         remote: Collection[int] = (),
         remote_args: Sequence[str] = (),
         remote_timeout: float | None = None,
+        tls: Tls | None = None,
     ) -> None:
         """`hub_link` replaces `config.link` for the hub's radio (a profile from hub/); default the run's own.
 
@@ -217,12 +301,16 @@ class Launch:
         `remote` are robot ids this launch does not start: each is started by hand on another machine
         (`remote_command`, which ends with `remote_args`: the run's configuration as the user gave it)
         and is waited for up to `remote_timeout` s (None: until the launch is stopped); the world still simulates its body.
+        `tls` (with `secure` and a tls/ `endpoint`) are the hub's TLS files (`check_listen`): the hub listens on `endpoint`
+        for processes of other machines and, unless `tls.mutual`, on a plain loopback port for those of this launch.
+        Raises ValueError, naming the option as `swarmrt launch` takes it, for a wrong `endpoint`, `tls` or `secure`.
         """
         if remote and robots_file is not None:
             raise ValueError("a mixed launch (a robots file) runs every robot of its file on this machine")
         if not set(remote) <= set(range(config.run.robots)):
             raise ValueError(f"remote robots {id_ranges(set(remote) - set(range(config.run.robots)))} are not among "
                              f"the ids 0-{config.run.robots - 1}")
+        check_listen(endpoint, secure is not None, tls)
         if robots_file is not None:
             robots_file.check_world_kind(config.world.kind)
             config = config.model_copy(update={"run": config.run.model_copy(update={"robots": len(robots_file.robots)})})
@@ -268,19 +356,24 @@ class Launch:
         self._workdir = tempfile.TemporaryDirectory(prefix="swarmrt-launch-")
         self.fork = fork
         self._forks: ForkServer | None = None
-        if secure is not None and (endpoint.startswith("tls/") or not is_loopback(endpoint)):
-            raise ValueError(
-                f"--listen {endpoint}: a secure launch's hub listens on plain loopback only (tcp/127.0.0.1:PORT), where its own "
-                "processes are; a remote robot reaches it through an SSH tunnel (docs/hub.md), or start `swarmrt hub --secure` "
-                "with TLS for processes on other machines (docs/security.md)"
-            )
+        self.tls = tls
         self.secure = None if secure is None else Path(secure).resolve()
-        self._credentials = {} if self.secure is None else launch_credentials(
-            self.secure, config.run.robots, ["observer", *(["world"] if self.simulated else []), *([MOCAP] if self.real else [])])
+        try:
+            self._credentials = {} if self.secure is None else launch_credentials(
+                self.secure, config.run.robots, ["observer", *(["world"] if self.simulated else []), *([MOCAP] if self.real else [])])
+        except (OSError, ValueError) as error:
+            raise ValueError(f"--secure: {error}") from None
         # Every robot's user must be in the dictionary (the hub logs the remote ones in), but only the
         # processes started here get a credentials file: a remote robot brings its own.
         remote_users = {f"robot{robot}" for robot in self.remote}
-        self._auth_files = {role: self._write_auth(role, *login) for role, login in self._credentials.items() if role not in remote_users}
+        own = {role: login for role, login in self._credentials.items() if role not in remote_users}
+        self._auth_files = {role: self._write_auth(role, *login) for role, login in own.items()}
+        # Where this launch's processes and the launcher reach the hub: a plain loopback port beside the tls/ one, so they need
+        # no certificate and their traffic no encryption (a secure hub takes plain links on loopback only), unless mutual TLS
+        # wants a certificate on every link.
+        mutual = tls is not None and tls.mutual
+        self.local_endpoint = f"tcp/127.0.0.1:{free_loopback_port()}" if tls is not None and not mutual else endpoint
+        self._client_tls = mtls_files(tls, {role: user for role, (user, _) in own.items()}) if mutual else {}
         self._run_file = write_toml(Path(self._workdir.name) / "run.toml", config.model_dump(mode="json"))
         self._mocap_file = None
         if robots_file is not None and robots_file.mocap is not None:
@@ -288,8 +381,8 @@ class Launch:
         self._hub_file = write_toml(
             Path(self._workdir.name) / "hub.toml",
             {
-                "hub": {"swarm": swarm, "listen": [endpoint], "robots": config.run.robots, "seed": config.run.seed,
-                        "links_period": 1.0 / config.run.rate},
+                "hub": {"swarm": swarm, "listen": list(dict.fromkeys([endpoint, self.local_endpoint])), "robots": config.run.robots,
+                        "seed": config.run.seed, "links_period": 1.0 / config.run.rate},
                 "link": self.hub_link.model_dump(mode="json"),
             },
         )
@@ -306,17 +399,15 @@ class Launch:
         """The command line of one child (also what a user runs by hand to add or restart a process)."""
         base = [sys.executable, "-m", "swarmrt.drivers.live.cli"]
         if role == "hub":
-            return base + ["hub", "--config", str(self._hub_file), *(["--secure", str(self.secure)] if self.secure else [])]
+            return base + ["hub", "--config", str(self._hub_file), *(["--secure", str(self.secure)] if self.secure else []),
+                           *(_tls_args(self.tls) if self.tls else []), *(["--mtls"] if self.tls and self.tls.mutual else [])]
         if role == MOCAP:
-            login = self._auth_files.get(MOCAP)
-            return base + [MOCAP, "--config", str(self._mocap_file), "--hub", self.endpoint, "--swarm", self.keys.swarm,
-                           *(["--auth", str(login)] if login else [])]
-        common = ["--hub", self.endpoint, "--swarm", self.keys.swarm, "--config", str(self._run_file)]
+            return base + [MOCAP, "--config", str(self._mocap_file), "--hub", self.local_endpoint, "--swarm", self.keys.swarm,
+                           *self._login_args(MOCAP)]
+        common = ["--hub", self.local_endpoint, "--swarm", self.keys.swarm, "--config", str(self._run_file)]
         if self._recording_urls:
             common += [*(arg for url in self._recording_urls for arg in ("--rerun", url)), "--recording-id", self.recording_id]
-        login = self._auth_files.get("world" if role == "world" else f"robot{robot}")
-        if login is not None:
-            common += ["--auth", str(login)]
+        common += self._login_args("world" if role == "world" else f"robot{robot}")
         if role == "world":
             ids = ["--ids", ",".join(map(str, self.simulated))] if self.robots_file is not None else []
             return base + ["world", *common, "--command-timeout", str(self.command_timeout), *ids]
@@ -327,12 +418,23 @@ class Launch:
             body = ["--body", str(self.real[robot]), *(["--body-key", str(key)] if key is not None else [])]
         return base + ["robot", "--id", str(robot), str(self.script), *common, *body]
 
+    def _login_args(self, role: str) -> list[str]:
+        """A child's --auth file and, with mutual TLS, its certificate (none without --secure)."""
+        login = self._auth_files.get(role)
+        files = self._client_tls.get(role)
+        return [*(["--auth", str(login)] if login is not None else []), *(_tls_args(files) if files is not None else [])]
+
     def remote_command(self, robot: int | str) -> str:
         """What to run on another machine for remote robot `robot` (a shell line; `robot` may be a placeholder)."""
         script = self.script.stem if self.script == SCRIPTS.folder / f"{self.script.stem}.py" else str(self.script)
         swarm = ["--swarm", self.keys.swarm] if self.keys.swarm != DEFAULT_SWARM else []
-        auth = ["--auth", f"robot{robot}.txt"] if self.secure else []  # its own `robot<r>:password` line of the users file
-        return shlex.join(["swarmrt", "robot", "--id", str(robot), script, "--hub", self.endpoint, *swarm, *self.remote_args, *auth])
+        if self.tls is not None:  # the files of its directory robot<r>/ from `swarmrt keys init`, copied to that machine
+            folder = f"robot{robot}"
+            login = ["--auth", f"{folder}/auth.txt", "--tls-ca", f"{folder}/ca.crt",
+                     *(["--tls-cert", f"{folder}/client.crt", "--tls-key", f"{folder}/client.key"] if self.tls.mutual else [])]
+        else:
+            login = ["--auth", f"robot{robot}.txt"] if self.secure else []  # its own `robot<r>:password` line of the users file
+        return shlex.join(["swarmrt", "robot", "--id", str(robot), script, "--hub", self.endpoint, *swarm, *self.remote_args, *login])
 
     def spawn(self, role: str, robot: int | None = None) -> _Child:
         env = rerun_environment() | {LAUNCHER_PID_ENV: str(os.getpid())}
@@ -358,7 +460,7 @@ class Launch:
                 self._forks = ForkServer(self.script, env, preload_rerun=bool(self._recording_urls))
             self.spawn("hub")
             # Waiting for the hub ends if it exits (a port in use): its error is above, the reason here.
-            with open_client(self.endpoint, self._credentials.get("observer"),
+            with open_client(self.local_endpoint, self._credentials.get("observer"), self._client_tls.get("observer"),
                              check=lambda: self._check_children(starting=True)) as session:
                 self._listen(session)
                 self.observer.listen(session)
@@ -529,9 +631,15 @@ class Launch:
         lines = [f"swarmrt launch: waiting for {_remote_said(self.remote)}: start each on its machine with",
                  f"  {self.remote_command('ID')}",
                  "  (the same swarmrt version, script and config files there; no --start: it takes this launch's)"]
+        if self.tls is not None:
+            lines.append("  (and there robotID/ of the key directory from `swarmrt keys init`: its auth.txt, ca.crt"
+                         f"{', client.crt and client.key' if self.tls.mutual else ''})")
         if is_loopback(self.endpoint):
+            # A secure launch takes no plain endpoint off loopback (check_listen).
+            listen = ("tcp/ADDRESS:PORT" if not self.secure else "tls/ADDRESS:PORT (a name of the hub's certificate)" if self.tls
+                      else "tls/ADDRESS:PORT with --tls-ca, --tls-cert and --tls-key")
             lines.append(f"  note: {self.endpoint} is loopback: only this machine (or an SSH tunnel to it) reaches the hub; "
-                         "give --listen tcp/ADDRESS:PORT for the lab's network")
+                         f"give --listen {listen} for the lab's network")
         self.status_to.write("\n".join(lines) + "\n")
         self.status_to.flush()
 
