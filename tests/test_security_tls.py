@@ -214,13 +214,15 @@ def test_tls_options_that_would_be_missing_or_ignored_are_errors(keys, argv, mes
     assert message in capsys.readouterr().err
 
 
-def test_a_secure_launch_listens_on_plain_loopback_only(keys, monkeypatch, capsys):
+def test_a_secure_launch_listens_on_plain_loopback_or_on_tls_with_the_hubs_certificate(keys, monkeypatch, capsys):
     from swarmrt.cli import main
 
     monkeypatch.setattr(zenoh, "open", lambda *a, **k: pytest.fail("opened a session"))
-    for endpoint in ("tcp/192.0.2.10:7447", "tls/127.0.0.1:7447"):
+    for endpoint, fix in (("tcp/192.0.2.10:7447", "listen on tls/192.0.2.10:7447 with --tls-ca, --tls-cert and --tls-key"),
+                          ("tls/127.0.0.1:7447", "needs the hub's certificate: --tls-ca, --tls-cert and --tls-key")):
         assert main(["launch", "gossip", "--robots", "2", "--secure", str(keys.users), "--listen", endpoint]) == 2
-        assert "a secure launch's hub listens on plain loopback only" in capsys.readouterr().err
+        err = capsys.readouterr().err
+        assert err.startswith(f"swarmrt: error: --listen {endpoint}") and fix in err and err.count("\n") == 1
 
 
 def test_a_robot_may_watch_the_hubs_liveliness_and_no_other_robots(keys):
