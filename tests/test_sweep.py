@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import tomllib
 from pathlib import Path
@@ -13,9 +14,10 @@ from scipy.spatial.distance import pdist
 
 from swarmrt.bundled import SCRIPTS
 from swarmrt.cli import main
-from swarmrt.config import VariableDelay
+from swarmrt.config import ConfigError, VariableDelay, validate
 from swarmrt.control.connectivity import algebraic_connectivity
-from swarmrt.experiments.runner import plan_runs
+from swarmrt.experiments.measures import parse_measure
+from swarmrt.experiments.runner import check_swarm_measures, execute, plan_runs
 from swarmrt.experiments.specs import load_spec
 
 REPO = Path(__file__).resolve().parent.parent
@@ -381,7 +383,7 @@ stats = ["mean"]
     assert "`foo_threes`: per run, the number of samples of `foo` with value == 3" in (out / "table.md").read_text()
 
 
-def test_a_swarm_metric_no_run_records_is_an_error_naming_the_measure(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_robot_log_value_without_of_robots_is_refused_before_any_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     (tmp_path / "foo.py").write_text(FOO_SCRIPT)
     spec = write_spec(tmp_path, """
 [sweep]
@@ -396,9 +398,152 @@ metric = "foo"
 reduce = "mean"
 """, "foo.toml")
     assert main(["sweep", spec, "--out", str(tmp_path / "out"), "--workers", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"swarmrt: error: {spec}: `report.foo.metric`: no run of this sweep records a swarm metric `foo` (they record "
+                   'lambda2, min_distance, mean_speed, packets/delivered_per_s, packets/dropped_per_s); a robot.log value '
+                   'needs of = "robots"')
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(("typo", "meant"), [("lamda2", "lambda2"), ("Lambda2", "lambda2"),
+                                              ("packets_delivered_per_s", "packets/delivered_per_s")])
+def test_a_misspelt_swarm_metric_is_refused_before_any_run_naming_file_key_and_the_metrics(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], typo: str, meant: str) -> None:
+    spec = write_spec(tmp_path, TINY_SPEC.replace('metric = "lambda2"', f'metric = "{typo}"'))
+    assert main(["sweep", spec, "--out", str(tmp_path / "out"), "--workers", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"swarmrt: error: {spec}: `report.lambda2_min.metric`: no run of this sweep records a swarm "
+                          f"metric `{typo}` (they record lambda2, min_distance, mean_speed, packets/delivered_per_s, "
+                          "packets/dropped_per_s)")
+    assert f"did you mean {meant}?" in err and 'a robot.log value needs of = "robots"' in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_misspelt_swarm_metric_is_refused_before_the_scheduler_is_asked(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import dask
+
+    spec = write_spec(tmp_path, TINY_SPEC.replace('metric = "lambda2"', 'metric = "lamda2"'))
+    # Nothing listens there: a sweep that asked the scheduler first would fail naming --scheduler within 2 s.
+    with dask.config.set({"distributed.comm.timeouts.connect": "2s"}):
+        assert main(["sweep", spec, "--out", str(tmp_path / "out"), "--scheduler", "tcp://127.0.0.1:9"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"swarmrt: error: {spec}: `report.lambda2_min.metric`: no run of this sweep records") and "--scheduler" not in err
+    assert not (tmp_path / "out").exists()
+
+
+COVERED_AREA_SPEC = f"""
+[sweep]
+script = "{RANDOM_WALK}"
+seeds = [0]
+
+[grid]
+N = [3]
+
+[run]
+duration = 0.3
+
+[world]
+arena = [2.0, 2.0]
+
+[metrics]
+sensing_radius = 0.4
+
+[report.area]
+metric = "covered_area"
+reduce = "final"
+"""
+
+
+def test_covered_area_is_a_swarm_metric_with_a_sensing_radius_only(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "with"
+    assert main(["sweep", write_spec(tmp_path, COVERED_AREA_SPEC), "--out", str(out), "--workers", "1"]) == 0
+    (run,) = read_runs(out)
+    assert 0 < float(run["area"]) <= 3 * math.pi * 0.4 ** 2
+    spec = write_spec(tmp_path, COVERED_AREA_SPEC.replace("sensing_radius = 0.4", ""), "without.toml")
+    assert main(["sweep", spec, "--out", str(tmp_path / "without"), "--workers", "1"]) == 2
     err = capsys.readouterr().err
-    assert "report.foo: this run recorded no swarm metric `foo` (it recorded lambda2, mean_speed," in err
-    assert 'needs of = "robots"' in err
+    assert f"{spec}: `report.area.metric`: no run of this sweep records a swarm metric `covered_area` (they record lambda2," in err
+    assert not (tmp_path / "without").exists()
+
+
+@pytest.mark.parametrize(
+    ("axis", "lacking", "metric", "without", "with_"),
+    [
+        ('"world.kind" = ["kinematic", "pymunk"]', '"world.kind" = "kinematic"', "collisions",
+         "world.kind = kinematic", "world.kind = pymunk"),
+        ('"world.positioning" = [true, false]', '"world.positioning" = true', "velocity_without_pose",
+         "world.positioning = true", "world.positioning = false"),
+        ('"world.arena" = ["none", [2.0, 2.0]]', '"world.arena" = "none"', "covered_area",
+         "world.arena = none", "world.arena = [2.0, 2.0]"),
+    ],
+)
+def test_a_swarm_metric_some_combinations_do_not_record_is_refused_naming_one(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], axis: str, lacking: str, metric: str, without: str, with_: str) -> None:
+    text = COVERED_AREA_SPEC.replace("N = [3]", f"N = [3]\n{axis}").replace('"covered_area"', f'"{metric}"')
+    if "arena" in axis:
+        text = text.replace("arena = [2.0, 2.0]", "")
+    spec = write_spec(tmp_path, text)
+    assert main(["sweep", spec, "--out", str(tmp_path / "out"), "--workers", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"swarmrt: error: {spec}: `report.area.metric`: the runs of combination 0 (N = 3, {without}) "
+                          f"record no swarm metric `{metric}` (they record lambda2, ")
+    assert f"those of combination 1 (N = 3, {with_}) do" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+    # Without the combination that lacks it, the same measure is accepted.
+    accepted = load_spec(write_spec(tmp_path, text.replace("[sweep]", f"[sweep]\nexclude = [{{ {lacking} }}]"), "accepted.toml"))
+    assert [metric in names for names in check_swarm_measures(accepted, plan_runs(accepted)).values()] == [True]
+
+
+ROBOT_TYPOS = """
+[report.fo_mean]
+metric = "fo"
+of = "robots"
+reduce = "mean"
+
+[report.lambda2_of_robots]
+metric = "lambda2"
+of = "robots"
+reduce = "min"
+"""
+
+
+def test_a_robot_metric_the_first_run_did_not_log_is_a_warning_naming_what_it_logged(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "foo.py").write_text(FOO_SCRIPT)
+    spec = write_spec(tmp_path, f"""
+[sweep]
+script = "foo.py"
+seeds = [0, 1]
+[grid]
+N = [2]
+[run]
+duration = 0.2
+[report.foo_count]
+metric = "foo"
+of = "robots"
+reduce = "count"
+{ROBOT_TYPOS}""", "foo.toml")
+    out = tmp_path / "out"
+    assert main(["sweep", spec, "--out", str(out), "--workers", "1"]) == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if ": warning: " in line]
+    assert len(warnings) == 2, warnings  # after the first run only, one line per measure
+    seed = warnings[0].split("seed ")[1][0]
+    prefix = f"swarmrt sweep foo: warning: {spec}: "
+    assert warnings == [
+        f"{prefix}`report.fo_mean.metric`: no robot logged `fo` in the run of combination 0 (N = 2), seed {seed} "
+        "(it counts 0 and reduces to nan there); its robots logged foo; did you mean foo?",
+        f"{prefix}`report.lambda2_of_robots.metric`: no robot logged `lambda2` in the run of combination 0 (N = 2), "
+        f'seed {seed} (it counts 0 and reduces to nan there); its robots logged foo; `lambda2` is a swarm metric '
+        '(of = "swarm", the default)']
+    # As before: the sweep goes on, the measures are nan, a count of what is there is a number.
+    assert [(run["foo_count"], run["fo_mean"], run["lambda2_of_robots"]) for run in read_runs(out)] == [("4.0", "nan", "nan")] * 2
+
+
+def test_a_job_run_outside_a_sweep_still_refuses_a_swarm_metric_its_run_did_not_record(tmp_path: Path) -> None:
+    spec = load_spec(write_spec(tmp_path, COVERED_AREA_SPEC))
+    job = dataclasses.replace(plan_runs(spec)[0], measures=(parse_measure("x", {"metric": "nope", "reduce": "min"}, "test"),))
+    with pytest.raises(ConfigError, match=r"report.x: this run recorded no swarm metric `nope` \(it recorded covered_area, lambda2,"):
+        execute(job)
 
 
 def test_the_documented_example_spec_is_a_valid_spec() -> None:
@@ -409,3 +554,18 @@ def test_the_documented_example_spec_is_a_valid_spec() -> None:
     spec = parse_spec(tomllib.loads(example), "example", "docs/experiments.md", REPO)
     assert [m.name for m in spec.measures] == ["lambda2_min", "recovery_time", "lambda2_min_reached", "regime_2_share", "frozen_steps"]
     assert len(spec.combinations()) == 2 * 2 * 3 * 2
+
+
+def test_the_documented_swarm_metrics_are_those_a_run_records() -> None:
+    from swarmrt.experiments.runner import swarm_metrics
+
+    text = (REPO / "docs" / "experiments.md").read_text().split("| swarm metric | recorded |", 1)[1].split("\n\n", 1)[0]
+    rows = [line.strip("|").split("|") for line in text.splitlines()[2:]]
+    documented = [tuple(name.strip(" `") for name in names.split(",")) for names, _ in rows]
+    explicit = {"layout": "explicit", "positions": [[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]]}
+    configs = [{}, {"metrics": {"sensing_radius": 0.3}, "world": explicit | {"arena": [2.0, 2.0]}},
+               {"world": explicit | {"kind": "pymunk"}}, {"world": explicit | {"positioning": False}}]
+    always, *extra = documented
+    for tree, expected in zip(configs, [(), *extra]):
+        config = validate({"run": {"robots": 2}, "world": explicit} | tree)
+        assert sorted(swarm_metrics(config)) == sorted(always + expected), tree

@@ -112,13 +112,32 @@ def test_a_directory_of_a_swarmrt_that_did_not_record_the_script_is_refused_sayi
     assert f"{out / 'spec.json'}: not the spec.json a sweep writes" in capsys.readouterr().err
 
 
+# Its first run stops the sweep: a text value has no mean (found only once robots have logged it).
+TEXT_MEAN = SPEC + """
+[report.mode]
+metric = "mode"
+of = "robots"
+reduce = "mean"
+"""
+LOGS_TEXT = """
+def step(robot):
+    robot.log("mode", "walk")
+"""
+
+
 def test_a_directory_holding_no_finished_run_takes_the_corrected_spec(
         finished: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "out"
+    broken = write_sweep(tmp_path / "broken", TEXT_MEAN, LOGS_TEXT)
+    assert main(["sweep", broken, "--out", str(out), "--workers", "1"]) == 2
+    assert "report.mode: `mode` has values that are not numbers" in capsys.readouterr().err
+    assert (out / "spec.json").exists() and read_runs(out) == []
+    # A misspelt swarm metric is refused before the directory is touched.
+    held = (out / "spec.json").read_text()
     typo = write_sweep(tmp_path / "typo", SPEC.replace('"mean_speed"', '"mean_sped"'))
     assert main(["sweep", typo, "--out", str(out), "--workers", "1"]) == 2
-    assert "report.speed: this run recorded no swarm metric `mean_sped`" in capsys.readouterr().err
-    assert (out / "spec.json").exists() and read_runs(out) == []
+    assert "`report.speed.metric`: no run of this sweep records a swarm metric `mean_sped`" in capsys.readouterr().err
+    assert (out / "spec.json").read_text() == held
     corrected = write_sweep(tmp_path / "corrected", SPEC.replace('"mean_speed"', '"min_distance"'))
     assert main(["sweep", corrected, "--out", str(out), "--workers", "1"]) == 0
     assert [row["epsilon"] for row in read_runs(out)] == ["0.1", "0.3"]

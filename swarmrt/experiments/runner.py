@@ -6,11 +6,18 @@ lambda2 reaches the largest `metrics.epsilon` of the whole spec.
 
 A RunJob carries everything a worker needs (the config, the script's source text,
 the measures), so a worker on another machine needs swarmrt, not the spec's files.
+
+Before the first run, `check_swarm_measures` asks each combination's config which swarm
+metrics its runs record and refuses a swarm measure of any other name: a typo found
+after the first run would cost that run's time. robot.log values are known only by
+running: `unlogged_robot_metrics` says which measures a finished run's robots never fed.
 """
 
 from __future__ import annotations
 
+import difflib
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -49,6 +56,7 @@ class RunResult:
     series: dict[str, np.ndarray]  # swarm metric -> its value at each control step, float32 (for the figures)
     wall_time: float
     script_errors: int
+    robot_metrics: tuple[str, ...]  # the robot.log names any robot of the run logged, sorted
 
 
 def start_poses(config: Config, epsilon: float) -> np.ndarray:
@@ -105,13 +113,15 @@ def execute(job: RunJob) -> RunResult:
     values = {}
     for measure in job.measures:
         times, found = samples[measure.of, measure.metric]
-        if measure.of == "swarm" and not found:
+        if measure.of == "swarm" and not found:  # run_sweep refused it before any run; a job run by other code is not
             recorded = sorted({name for _, robot, name, _ in sim.recorder.rows if robot is None})
             raise ConfigError(f"report.{measure.name}: this run recorded no swarm metric `{measure.metric}` "
                               f"(it recorded {', '.join(recorded)}); a robot.log value needs of = \"robots\"")
         values[measure.name] = measure.value(np.asarray(times, dtype=np.float64), np.asarray(found, dtype=object), job.config)
     series = {metric: np.asarray(found, dtype=np.float32) for (of, metric), (_, found) in samples.items() if of == "swarm"}
-    return RunResult(job.combination, job.seed, values, series, time.perf_counter() - started, int(summary["script_errors"]))
+    logged = tuple(sorted({name for _, robot, name, _ in sim.recorder.rows if robot is not None}))
+    return RunResult(job.combination, job.seed, values, series, time.perf_counter() - started, int(summary["script_errors"]),
+                     logged)
 
 
 def _samples(recorder: Recorder, measures: tuple[Measure, ...]) -> dict[tuple[str, str], tuple[list[float], list]]:
@@ -123,3 +133,69 @@ def _samples(recorder: Recorder, measures: tuple[Measure, ...]) -> dict[tuple[st
             picked[0].append(time_)
             picked[1].append(value)
     return wanted
+
+
+# Robots that do nothing: what a run records of itself, whatever its script.
+_IDLE = Script(Path("idle.py"), compile("def step(robot):\n    pass\n", "idle.py", "exec"))
+
+
+def swarm_metrics(config: Config) -> tuple[str, ...]:
+    """The swarm metrics a run of `config` records (robot id empty in metrics.csv), in recording order.
+
+    Asked of the code that records them (SwarmMetrics, the lockstep's radio counters, the world's
+    metrics()), not of a list kept here: one control step of `config` with robots that do nothing.
+    `config` should have its start poses explicit (a job's has), so that no layout is drawn."""
+    sim = LockstepSim(_IDLE, config, Recorder(events_to=None))
+    sim.step()
+    return tuple(name for _, robot, name, _ in sim.recorder.rows if robot is None)
+
+
+def check_swarm_measures(spec: SweepSpec, jobs: list[RunJob]) -> dict[int, tuple[str, ...]]:
+    """Combination index -> the swarm metrics its runs record, for each combination among `jobs` (a few ms each).
+    ConfigError naming the spec file and `report.NAME.metric` when a swarm measure's metric is not among those
+    of a combination it would run on (the config decides some: covered_area, collisions, velocity_without_pose)."""
+    recorded: dict[int, tuple[str, ...]] = {}
+    for job in jobs:
+        if job.combination not in recorded:
+            recorded[job.combination] = swarm_metrics(job.config)
+    for measure in spec.measures:
+        lacking = [index for index, names in recorded.items() if measure.of == "swarm" and measure.metric not in names]
+        if lacking:
+            raise ConfigError(_not_recorded(spec, measure, lacking, recorded))
+    return recorded
+
+
+def _not_recorded(spec: SweepSpec, measure: Measure, lacking: list[int], recorded: dict[int, tuple[str, ...]]) -> str:
+    where = f"{spec.source}: `report.{measure.name}.metric`"
+    having = [index for index in recorded if index not in lacking]
+    if having:  # a swarm metric of some configs only: say which combination lacks it and which has it
+        combinations = spec.combinations()
+        first, more = combinations[lacking[0]], len(lacking) - 1
+        return (f"{where}: the runs of combination {first.index} ({first.label}){f' and {more} more' if more else ''} "
+                f"record no swarm metric `{measure.metric}` (they record {', '.join(recorded[first.index])}); those of "
+                f"combination {having[0]} ({combinations[having[0]].label}) do: the config decides which swarm metrics "
+                "a run records (docs/experiments.md)")
+    names = list(dict.fromkeys(name for names in recorded.values() for name in names))
+    return (f"{where}: no run of this sweep records a swarm metric `{measure.metric}` (they record {', '.join(names)})"
+            f"{_near_miss(measure.metric, names)}; a robot.log value needs of = \"robots\"")
+
+
+def unlogged_robot_metrics(spec: SweepSpec, result: RunResult, swarm: tuple[str, ...]) -> list[str]:
+    """One line per `of = "robots"` measure whose metric no robot of `result`'s run logged (there it counts 0 and
+    reduces to nan): what the robots did log, and a near miss among those or `swarm`, the run's swarm metrics."""
+    lines = []
+    run = f"combination {result.combination} ({spec.combinations()[result.combination].label}), seed {result.seed}"
+    for measure in spec.measures:
+        if measure.of != "robots" or measure.metric in result.robot_metrics:
+            continue
+        hint = (f'; `{measure.metric}` is a swarm metric (of = "swarm", the default)' if measure.metric in swarm
+                else _near_miss(measure.metric, result.robot_metrics))
+        lines.append(f"{spec.source}: `report.{measure.name}.metric`: no robot logged `{measure.metric}` in the run of "
+                     f"{run} (it counts 0 and reduces to nan there); its robots logged "
+                     f"{', '.join(result.robot_metrics) or 'nothing'}{hint}")
+    return lines
+
+
+def _near_miss(name: str, names: Sequence[str]) -> str:
+    close = difflib.get_close_matches(name, names, n=1)
+    return f"; did you mean {close[0]}?" if close else ""

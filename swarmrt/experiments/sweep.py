@@ -20,7 +20,7 @@ from typing import TextIO
 from tqdm import tqdm
 
 from swarmrt.experiments.executors import Executor, LocalExecutor
-from swarmrt.experiments.runner import plan_runs
+from swarmrt.experiments.runner import check_swarm_measures, plan_runs, unlogged_robot_metrics
 from swarmrt.experiments.spec import SweepSpec
 from swarmrt.experiments.store import RunStore
 
@@ -58,7 +58,9 @@ def run_sweep(spec: SweepSpec, out: Path, executor: Executor | None = None, prog
               progress_to: TextIO | None = None) -> SweepOutcome:
     """Run every (combination, seed) of `spec` not yet in `out`/runs.csv on `executor` (default: local
     worker processes, one per CPU). Ctrl-C stops queued runs, keeps the ones that finish, and returns.
-    Progress goes to `progress_to` (default stderr): a bar on a terminal, a line every 30 s elsewhere."""
+    A swarm measure whose metric the runs do not record is a ConfigError before `out` or `executor` is
+    touched; after the first run, a warning per robots measure that run's robots never logged.
+    Progress and warnings go to `progress_to` (default stderr): a bar on a terminal, a line every 30 s elsewhere."""
     executor = executor or LocalExecutor()
     progress_to = progress_to or sys.stderr  # the stream of the call, not of the import
     store = RunStore(out, spec)
@@ -68,6 +70,8 @@ def run_sweep(spec: SweepSpec, out: Path, executor: Executor | None = None, prog
     interrupted = False
     if not jobs:
         return SweepOutcome(spec.runs, len(done), 0, False)
+    # Before the session: a measure of a swarm metric these runs do not record writes nothing and submits no task.
+    recorded = check_swarm_measures(spec, jobs)
     # The session first: an executor that cannot start (a scheduler that does not answer) leaves `out` as it was.
     with executor.session(jobs) as session:
         if progress:
@@ -84,6 +88,9 @@ def run_sweep(spec: SweepSpec, out: Path, executor: Executor | None = None, prog
                 try:
                     for result in session.results():
                         store.add(result)
+                        if not completed:  # the first run is the first to tell what the script logs
+                            for warning in unlogged_robot_metrics(spec, result, recorded[result.combination]):
+                                tqdm.write(f"swarmrt sweep {spec.name}: warning: {warning}", file=progress_to)
                         completed += 1
                         bar.update()
                 except KeyboardInterrupt:
