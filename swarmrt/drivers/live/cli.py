@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import faulthandler
-import re
 import signal
 import sys
 import time
@@ -283,28 +282,6 @@ def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
-def remote_ids(text: str, robots: int) -> list[int]:
-    """--remote 7-9 or 3,5,8-9 as sorted ids, each below `robots` and named once (ConfigError otherwise)."""
-    ids: list[int] = []
-    for part in text.split(","):
-        match = re.fullmatch(r"(\d+)(?:-(\d+))?", part.strip(), re.ASCII)
-        if match is None:
-            raise ConfigError(f"--remote {text}: expected robot ids and ranges separated by commas, e.g. 7-9 or 3,5,8-9; got {part.strip()!r}")
-        low = int(match[1])
-        high = low if match[2] is None else int(match[2])
-        if high < low:
-            raise ConfigError(f"--remote {text}: the range {part.strip()} runs backwards (write {high}-{low})")
-        if high >= robots:
-            outside = str(high) if max(low, robots) == high else f"{max(low, robots)}-{high}"
-            raise ConfigError(f"--remote {text}: robot{'s' if '-' in outside else ''} {outside} "
-                              f"{'are' if '-' in outside else 'is'} not in this launch of {robots} robots (ids 0-{robots - 1})")
-        twice = sorted(set(ids) & set(range(low, high + 1)))
-        if twice:
-            raise ConfigError(f"--remote {text}: robot {twice[0]} is named twice")
-        ids.extend(range(low, high + 1))
-    return sorted(ids)
-
-
 def _remote_args(args: argparse.Namespace) -> list[str]:
     """The run's configuration as the user gave it, for a remote robot's command line (`swarmrt robot` has no --robots, --seed)."""
     config = [] if args.config is None else ["--config", args.config.stem if args.config == RUN_CONFIGS.folder / f"{args.config.stem}.toml"
@@ -314,7 +291,8 @@ def _remote_args(args: argparse.Namespace) -> list[str]:
 
 def cmd_launch(args: argparse.Namespace) -> int:
     from swarmrt.drivers.live.hub import load_hub_config
-    from swarmrt.drivers.live.launcher import Launch, LaunchError, id_ranges
+    from swarmrt.drivers.live.launcher import Launch, LaunchError
+    from swarmrt.drivers.live.remote import id_ranges, remote_ids
     from swarmrt.runtime import Script
     from swarmrt.viz.cli import recording_file, start_viewers
 

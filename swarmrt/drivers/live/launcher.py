@@ -39,12 +39,11 @@ machines (the remote robots) and, beside it, on a plain loopback port of its own
 launch's processes and the launcher (a secure hub takes plain links on loopback only). With
 mutual TLS (`tls.mutual`) every link must show a certificate, so there is no plain port: the
 launch's processes dial the tls/ endpoint too, each with its role's certificate from the key
-directory `swarmrt keys init` wrote (`mtls_files`).
+directory `swarmrt keys init` wrote (`remote.mtls_files`).
 """
 
 from __future__ import annotations
 
-import ipaddress
 import os
 import shlex
 import signal
@@ -71,6 +70,7 @@ from swarmrt.drivers.live.hub import COUNTER_NAMES
 from swarmrt.drivers.live.mocap_process import MOCAP
 from swarmrt.drivers.live.observer import Observer
 from swarmrt.drivers.live.process import LAUNCHER_PID_ENV
+from swarmrt.drivers.live.remote import check_listen, id_ranges, mtls_files, remote_said, tls_args
 from swarmrt.drivers.live.security import is_loopback, launch_credentials
 from swarmrt.drivers.live.session import (DEFAULT_ENDPOINT, DEFAULT_SWARM, HUB, Keys, Tls, free_loopback_port, open_client,
                                           robot_id_of)
@@ -121,99 +121,12 @@ def write_toml(path: Path, tree: dict[str, Any]) -> Path:
     return path
 
 
-def id_ranges(ids: Collection[int]) -> str:
-    """Robot ids as a short list of runs, `3, 5, 7-9`, the way `--remote` takes them."""
-    runs: list[list[int]] = []
-    for robot in sorted(ids):
-        if runs and robot == runs[-1][1] + 1:
-            runs[-1][1] = robot
-        else:
-            runs.append([robot, robot])
-    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
-
-
-def _remote_said(ids: Collection[int]) -> str:
-    return f"remote robot{'s' if len(ids) > 1 else ''} {id_ranges(ids)}"
-
-
-def _host(endpoint: str) -> str:
-    """The host of a Zenoh endpoint `proto/host:port`, an IP address in its normal form."""
-    host = endpoint.partition("/")[2].split("?")[0].split("#")[0].rpartition(":")[0].strip("[]")
-    try:
-        return str(ipaddress.ip_address(host))
-    except ValueError:
-        return host
-
-
-def _certificate_names(cert: Path) -> list[str]:
-    """The host names and addresses a server certificate is valid for (ValueError for a file that is not one)."""
-    from cryptography import x509
-
-    from swarmrt.keys import pki  # cryptography: only a TLS launch needs it
-
-    try:
-        return pki.server_names(x509.load_pem_x509_certificate(Path(cert).read_bytes()))
-    except x509.ExtensionNotFound:
-        return []
-    except (OSError, ValueError) as error:
-        raise ValueError(f"--tls-cert {cert}: not a PEM certificate ({error})") from None
-
-
-def check_listen(endpoint: str, secure: bool, tls: Tls | None) -> None:
-    """ValueError, naming the option and the fix, for a launch's --listen and hub TLS files that do not go together.
-
-    A secure launch listens on plain loopback, or on tls/ with the hub's certificate; that
-    certificate must name the host of the endpoint, which the remote robots dial and check.
-    """
-    address = endpoint.partition("/")[2]
-    if endpoint.startswith("tls/"):
-        if not secure:
-            raise ValueError(f"--listen {endpoint} needs --secure USERS: a TLS hub still needs its users and access control")
-        if tls is None or tls.cert is None:
-            raise ValueError(f"--listen {endpoint} needs the hub's certificate: --tls-ca, --tls-cert and --tls-key (hub/ca.crt, "
-                             "hub/hub.crt, hub/hub.key from `swarmrt keys init`); without them a secure launch's hub listens on "
-                             "plain loopback only (tcp/127.0.0.1:PORT)")
-        names, host = _certificate_names(tls.cert), _host(endpoint)
-        if host not in names:
-            raise ValueError(f"--listen {endpoint}: the hub's certificate {tls.cert} names {', '.join(names) or 'no host'}, not {host}, "
-                             f"and a robot dialling {host} refuses it: listen on a name it has, or renew it with "
-                             f"`swarmrt keys rotate DIR hub --san {host}`")
-    elif tls is not None:
-        raise ValueError(f"--tls-ca, --tls-cert, --tls-key and --mtls are for a tls/ --listen, and --listen {endpoint} is not one: "
-                         f"give --listen tls/ADDRESS:PORT for robots on other machines, or leave them out")
-    elif secure and not is_loopback(endpoint):
-        raise ValueError(
-            f"--listen {endpoint}: a secure launch's hub listens on plain loopback only (tcp/127.0.0.1:PORT), where its own "
-            f"processes are; for robots on other machines listen on tls/{address} with --tls-ca, --tls-cert and --tls-key "
-            f"(from `swarmrt keys init DIR --san {_host(endpoint)}`), or reach a loopback hub through an SSH tunnel (docs/hub.md)"
-        )
-
-
-def mtls_files(tls: Tls, users: Mapping[str, str]) -> dict[str, Tls]:
-    """{role: its client TLS files} for a hub with mutual TLS, for `users` {role: user}: from the key directory that holds
-    the hub's certificate (`swarmrt keys init`: DIR/hub/hub.crt, DIR/<user>/client.crt, client.key, the certificate named
-    as the user, as access control wants); ValueError naming a missing file."""
-    assert tls.cert is not None
-    root = Path(tls.cert).resolve().parent.parent
-    files = {role: (root / user / "client.crt", root / user / "client.key") for role, user in users.items()}
-    missing = next((path for pair in files.values() for path in pair if not path.is_file()), None)
-    if missing is not None:
-        raise ValueError(f"--mtls: the launch's own processes show their certificates too, from the key directory of --tls-cert "
-                         f"(DIR/<user>/ beside DIR/hub/, as `swarmrt keys init` writes it), and {missing} is missing")
-    return {role: Tls(tls.ca, cert, key) for role, (cert, key) in files.items()}
-
-
 def _without_none(value: Any) -> Any:
     if isinstance(value, dict):
         return {key: _without_none(item) for key, item in value.items() if item is not None}
     if isinstance(value, list):
         return [_without_none(item) for item in value]
     return value
-
-
-def _tls_args(tls: Tls) -> list[str]:
-    """The --tls-* options of a process's command line for these files."""
-    return ["--tls-ca", str(tls.ca), *(["--tls-cert", str(tls.cert), "--tls-key", str(tls.key)] if tls.cert is not None else [])]
 
 
 @dataclass
@@ -301,7 +214,7 @@ class Launch:
         `remote` are robot ids this launch does not start: each is started by hand on another machine
         (`remote_command`, which ends with `remote_args`: the run's configuration as the user gave it)
         and is waited for up to `remote_timeout` s (None: until the launch is stopped); the world still simulates its body.
-        `tls` (with `secure` and a tls/ `endpoint`) are the hub's TLS files (`check_listen`): the hub listens on `endpoint`
+        `tls` (with `secure` and a tls/ `endpoint`) are the hub's TLS files (`remote.check_listen`): the hub listens on `endpoint`
         for processes of other machines and, unless `tls.mutual`, on a plain loopback port for those of this launch.
         Raises ValueError, naming the option as `swarmrt launch` takes it, for a wrong `endpoint`, `tls` or `secure`.
         """
@@ -400,7 +313,7 @@ class Launch:
         base = [sys.executable, "-m", "swarmrt.drivers.live.cli"]
         if role == "hub":
             return base + ["hub", "--config", str(self._hub_file), *(["--secure", str(self.secure)] if self.secure else []),
-                           *(_tls_args(self.tls) if self.tls else []), *(["--mtls"] if self.tls and self.tls.mutual else [])]
+                           *(tls_args(self.tls) if self.tls else []), *(["--mtls"] if self.tls and self.tls.mutual else [])]
         if role == MOCAP:
             return base + [MOCAP, "--config", str(self._mocap_file), "--hub", self.local_endpoint, "--swarm", self.keys.swarm,
                            *self._login_args(MOCAP)]
@@ -422,7 +335,7 @@ class Launch:
         """A child's --auth file and, with mutual TLS, its certificate (none without --secure)."""
         login = self._auth_files.get(role)
         files = self._client_tls.get(role)
-        return [*(["--auth", str(login)] if login is not None else []), *(_tls_args(files) if files is not None else [])]
+        return [*(["--auth", str(login)] if login is not None else []), *(tls_args(files) if files is not None else [])]
 
     def remote_command(self, robot: int | str) -> str:
         """What to run on another machine for remote robot `robot` (a shell line; `robot` may be a placeholder)."""
@@ -615,11 +528,11 @@ class Launch:
             if missing and now > since + budget:
                 raise LaunchError(f"not up after {budget:.0f} s: {', '.join(sorted(missing))}")
             if awaited and self.remote_timeout is not None and now > since + self.remote_timeout:
-                raise LaunchError(f"{_remote_said(awaited)} did not come within {self.remote_timeout:g} s "
+                raise LaunchError(f"{remote_said(awaited)} did not come within {self.remote_timeout:g} s "
                                   f"(--remote-timeout): start each on its machine with `{self.remote_command('ID')}`")
             if now >= next_status:
                 up = len(started) + len(remote) - len(missing) - len(awaited)
-                waiting = f", waiting for {_remote_said(awaited)} ({now - since:.0f} s)" if awaited else ""
+                waiting = f", waiting for {remote_said(awaited)} ({now - since:.0f} s)" if awaited else ""
                 self._status(f"starting: {up}/{len(started) + len(remote)} processes up{waiting}", news=(up, tuple(awaited)))
                 next_status = now + STATUS_PERIOD
             time.sleep(0.05)
@@ -628,7 +541,7 @@ class Launch:
         """Once, before waiting: the command each remote robot is started with, and what stops it reaching the hub."""
         if not self.remote or self.status_to is None:
             return
-        lines = [f"swarmrt launch: waiting for {_remote_said(self.remote)}: start each on its machine with",
+        lines = [f"swarmrt launch: waiting for {remote_said(self.remote)}: start each on its machine with",
                  f"  {self.remote_command('ID')}",
                  "  (the same swarmrt version, script and config files there; no --start: it takes this launch's)"]
         if self.tls is not None:
@@ -689,7 +602,7 @@ class Launch:
             return
         doing = ("waiting for a start that will not come" if self.epoch is None else
                  f"running on without a hub to the run's end ({self.config.run.duration:g} s after its start)")
-        self.status_to.write(f"swarmrt launch: still up elsewhere, {doing}: {_remote_said(alive)} "
+        self.status_to.write(f"swarmrt launch: still up elsewhere, {doing}: {remote_said(alive)} "
                              "(nothing from here stops them: Ctrl-C there)\n")
         self.status_to.flush()
 
