@@ -7,6 +7,8 @@ Every section and default is documented in docs/configuration.md, generated from
 
 from __future__ import annotations
 
+import hashlib
+import json
 import re
 import tomllib
 from pathlib import Path
@@ -307,3 +309,13 @@ _TYPE_NAMES = {"float", "int", "str", "bool", "none"}
 
 def _user_key(loc: tuple[Any, ...]) -> str:
     return ".".join(str(part) for part in loc if isinstance(part, int) or (_KEY.fullmatch(part) and part not in _TYPE_NAMES))
+
+
+def fingerprint(config: Config) -> str:
+    """A short digest of every value of `config` but run.duration: two processes of one live run compare
+    theirs (the launcher hands its own with the start, and the start the duration), so that one started
+    by hand with another config is refused."""
+    values = config.model_dump(mode="json")
+    del values["run"]["duration"]
+    text = json.dumps(values, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]

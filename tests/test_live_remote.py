@@ -15,13 +15,14 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
 from live_harness import wait_for
 
 from swarmrt.bundled import SCRIPTS
-from swarmrt.config import validate
+from swarmrt.config import ConfigError, validate
 from swarmrt.drivers.live import wire
 from swarmrt.drivers.live.launcher import Launch, LaunchError, write_toml
 from swarmrt.drivers.live.session import Keys, free_loopback_port, open_client
@@ -243,3 +244,38 @@ def test_a_tls_launch_s_own_processes_reach_the_hub_on_loopback_or_with_their_ce
         assert "--tls-ca" not in robot and "--tls-cert" not in robot
     assert robot[robot.index("--hub") + 1] == launch.local_endpoint
     assert launch.remote_command(2).startswith(f"swarmrt robot --id 2 gossip --hub {endpoint} ")
+
+
+def test_a_robot_started_by_hand_with_another_config_or_script_is_refused_at_the_start(tmp_path):
+    # The launch hands its config's fingerprint (all but run.duration, which the start carries) and its
+    # script's SHA-256 with the start; a process started by hand compares its own before its first step.
+    from live_harness import running_hub
+
+    from swarmrt.config import fingerprint
+    from swarmrt.drivers.live.process import check_same_run
+    from swarmrt.runtime import Script
+
+    launch_config = validate({"run": {"robots": 2, "duration": 3.0, "seed": 4}})
+    assert fingerprint(launch_config) == fingerprint(validate({"run": {"robots": 2, "duration": 60.0, "seed": 4}}))
+    assert fingerprint(launch_config) != fingerprint(validate({"run": {"robots": 2, "seed": 5}}))
+    edited = tmp_path / "gossip.py"
+    edited.write_text(GOSSIP.read_text() + "\n# edited\n")
+    start = {"epoch": 0.0, "duration": 3.0, "config": fingerprint(launch_config), "script": Script.load(GOSSIP).sha256}
+    check_same_run(start, "robot 1", fingerprint(launch_config), Script.load(GOSSIP).sha256)
+    check_same_run({"epoch": 0.0, "duration": 3.0}, "robot 1", "anything", "anything")  # --start now: nothing to compare
+    with pytest.raises(ConfigError, match="robot 1: its script is not the launch's"):
+        check_same_run(start, "robot 1", fingerprint(launch_config), Script.load(edited).sha256)
+
+    with running_hub("handmade", robots=2) as (endpoint, _hub), open_client(endpoint) as launcher:
+        epoch = time.time() + 1.0
+        launcher.declare_queryable(Keys("handmade").start, lambda query: query.reply(
+            Keys("handmade").start, wire.encode_map({**start, "epoch": epoch})))
+        for extra, fault in ((["--set", "run.seed=5"], "its configuration is not the launch's"),
+                             (["--set", "run.seed=4"], None)):
+            robot = subprocess.run([*LIVE_CLI, "robot", "--id", "1", str(GOSSIP), "--hub", endpoint, "--swarm", "handmade",
+                                    "--set", "run.robots=2", *extra], capture_output=True, text=True, timeout=60)
+            if fault is None:
+                assert robot.returncode == 0, robot.stderr
+            else:
+                assert robot.returncode == 2
+                assert robot.stderr.strip().splitlines()[-1].startswith(f"swarmrt: error: robot 1: {fault} (fingerprint ")

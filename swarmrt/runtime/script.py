@@ -8,6 +8,7 @@ module globals are per robot, as each Buzz VM has its own.
 
 from __future__ import annotations
 
+import hashlib
 import types
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +24,7 @@ class ScriptError(Exception):
 class Script:
     path: Path
     code: types.CodeType
+    sha256: str = ""  # of the source, when loaded from it: processes of one run compare it
 
     @classmethod
     def load(cls, path: str | Path) -> Script:
@@ -38,7 +40,7 @@ class Script:
             code = compile(source, str(path), "exec")
         except SyntaxError as error:
             raise ScriptError(f"{path}:{error.lineno}: syntax error: {error.msg}") from None
-        script = cls(path.resolve(), code)
+        script = cls(path.resolve(), code, hashlib.sha256(source.encode()).hexdigest())
         probe = script.instantiate(-1)
         if not hasattr(probe, "step"):
             raise ScriptError(f"{path}: the script defines no step(robot) function")

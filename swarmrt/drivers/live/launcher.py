@@ -63,7 +63,7 @@ import zenoh
 
 from swarmrt.bodies.base import LINK_COUNTERS
 from swarmrt.bundled import SCRIPTS
-from swarmrt.config import Config, ConfigError, LinkConfig
+from swarmrt.config import Config, ConfigError, LinkConfig, fingerprint
 from swarmrt.drivers.live import wire
 from swarmrt.drivers.live.forkserver import ForkedProcess, ForkServer
 from swarmrt.drivers.live.hub import COUNTER_NAMES
@@ -77,6 +77,7 @@ from swarmrt.drivers.live.session import (DEFAULT_ENDPOINT, DEFAULT_SWARM, HUB, 
 from swarmrt.drivers.live.robots_file import RobotsFile
 from swarmrt.drivers.live.world_process import WORLD
 from swarmrt.recorder import Packets, Recorder, Sink, run_summary
+from swarmrt.runtime import Script
 from swarmrt.viz.processes import Collector, rerun_environment
 
 # Start-up budget: every process imports numpy and zenoh (~0.3 s of CPU each) on a small machine.
@@ -238,6 +239,7 @@ class Launch:
         self._remote_gone: set[int] = set()  # remote robots whose token was gone at the last look
         self._said_twice: set[int] = set()
         self.script = Path(script)
+        self._script_sha256 = Script.load(self.script).sha256  # handed with the start: robots started by hand compare theirs
         self.config = config
         self.hub_link = hub_link or config.link
         self.endpoint = endpoint
@@ -488,7 +490,8 @@ class Launch:
 
         def on_start(query: zenoh.Query) -> None:
             if self.epoch is not None:
-                query.reply(self.keys.start, wire.encode_map({"epoch": self.epoch, "duration": self.config.run.duration}))
+                query.reply(self.keys.start, wire.encode_map({"epoch": self.epoch, "duration": self.config.run.duration,
+                                                              "config": fingerprint(self.config), "script": self._script_sha256}))
 
         # Entities live as long as the session (undeclared when it closes).
         session.liveliness().declare_subscriber(self.keys.of("alive"), on_alive, history=True)

@@ -40,11 +40,11 @@ from typing import Any
 
 import zenoh
 
-from swarmrt.config import Config
+from swarmrt.config import Config, fingerprint
 from swarmrt.drivers.clocks import RobotClocks
 from swarmrt.drivers.collector import fewer_collections
 from swarmrt.drivers.live import wire
-from swarmrt.drivers.live.process import said_as, sleep_until, wait_for_start
+from swarmrt.drivers.live.process import check_same_run, said_as, sleep_until, wait_for_start
 from swarmrt.drivers.live.security import check_login
 from swarmrt.drivers.live.session import HUB, Keys, Tls, open_client
 from swarmrt.recorder import Sink
@@ -184,6 +184,8 @@ class RobotProcess:
         local = self._local_body_publishers(session)
         token = session.liveliness().declare_token(self.keys.of("alive", self.id))
         start = start or wait_for_start(session, self.keys, stop, who=said_as(f"swarmrt robot {self.id}"))
+        if start is not None:
+            check_same_run(start, f"robot {self.id}", fingerprint(self.config), self.runtime.script.sha256 or None)
         if start is not None:
             with fewer_collections():
                 self._tick(start, stop, tx, log, local)

@@ -24,9 +24,9 @@ from typing import Any
 
 import zenoh
 
-from swarmrt.config import Config
+from swarmrt.config import Config, fingerprint
 from swarmrt.drivers.live import wire
-from swarmrt.drivers.live.process import said_as, sleep_until, wait_for_start
+from swarmrt.drivers.live.process import check_same_run, said_as, sleep_until, wait_for_start
 from swarmrt.drivers.live.robot_process import REPORT_PERIOD
 from swarmrt.drivers.live.security import check_login
 from swarmrt.drivers.live.session import Keys, Tls, open_client, robot_id_of
@@ -91,6 +91,7 @@ class WorldProcess:
             if start is None:
                 start = self._announce_until_start(session, stop)
             if start is not None:
+                check_same_run(start, "the world", fingerprint(self.config))
                 self._tick(session, log, start, stop)
             status = dict(self.counters)
             log.put(wire.encode_report(wire.Report(self._take_rows(), status)))
