@@ -167,6 +167,22 @@ def test_a_secure_launch_keeps_no_credentials_of_its_remote_robots_and_tells_the
         Launch(GOSSIP, validate({"run": {"robots": 3}}), endpoint=_endpoint(), status_to=None, secure=users, remote=[2])
 
 
+def test_a_secure_launch_of_fewer_robots_than_its_key_directory_gives_its_hub_only_their_users(tmp_path):
+    from swarmrt.drivers.live.security import hub_security, read_dictionary
+
+    users = tmp_path / "users.txt"  # `swarmrt keys init --robots 4`, a launch of 2 (the hub refuses robot2, robot3: no role)
+    users.write_text("robot0:p0\nrobot1:p1\nrobot2:p2\nrobot3:p3\nworld:pw\nobserver:po\n")
+    with pytest.raises(ValueError, match="user 'robot2' has no role in a swarm of 2 robots"):
+        hub_security(users, "default", 2)
+    launch = Launch(GOSSIP, validate({"run": {"robots": 2}}), endpoint=_endpoint(), status_to=None, secure=users, remote=[1])
+    hub = launch.command("hub")
+    given = Path(hub[hub.index("--secure") + 1])
+    assert read_dictionary(given) == {"robot0": "p0", "robot1": "p1", "world": "pw", "observer": "po"}
+    assert given.stat().st_mode & 0o077 == 0
+    hub_security(given, "default", 2)  # the hub takes it
+    launch._workdir.cleanup()
+
+
 def test_remote_robots_and_a_robots_file_do_not_mix():
     from swarmrt.drivers.live.robots_file import RobotsFile
 

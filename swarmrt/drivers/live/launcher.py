@@ -283,6 +283,7 @@ class Launch:
         remote_users = {f"robot{robot}" for robot in self.remote}
         own = {role: login for role, login in self._credentials.items() if role not in remote_users}
         self._auth_files = {role: self._write_auth(role, *login) for role, login in own.items()}
+        self._hub_users = None if self.secure is None else self._users_for_hub(self.secure, config.run.robots)
         # Where this launch's processes and the launcher reach the hub: a plain loopback port beside the tls/ one, so they need
         # no certificate and their traffic no encryption (a secure hub takes plain links on loopback only), unless mutual TLS
         # wants a certificate on every link.
@@ -304,6 +305,23 @@ class Launch:
 
     # -- processes ----------------------------------------------------------------------
 
+    def _users_for_hub(self, users: Path, robots: int) -> Path:
+        """The dictionary the hub takes: `users` without the robot users of ids this launch has not (robot7 in a launch of 4),
+        which a secure hub refuses (a user with no role): the key directory of a whole lab (`swarmrt keys init --robots 10`)
+        serves a launch of fewer robots. `users` itself when it has none."""
+        lines = users.read_text().splitlines()
+
+        def outside(line: str) -> bool:
+            user = line.partition(":")[0].strip()
+            return user.startswith("robot") and user[5:].isdigit() and int(user[5:]) >= robots
+
+        if not any(outside(line) for line in lines):
+            return users
+        path = Path(self._workdir.name) / "hub-users.txt"
+        path.touch(mode=0o600)
+        path.write_text("".join(f"{line}\n" for line in lines if not outside(line)))
+        return path
+
     def _write_auth(self, role: str, user: str, password: str) -> Path:
         path = Path(self._workdir.name) / f"auth-{role}.txt"
         path.touch(mode=0o600)
@@ -314,7 +332,7 @@ class Launch:
         """The command line of one child (also what a user runs by hand to add or restart a process)."""
         base = [sys.executable, "-m", "swarmrt.drivers.live.cli"]
         if role == "hub":
-            return base + ["hub", "--config", str(self._hub_file), *(["--secure", str(self.secure)] if self.secure else []),
+            return base + ["hub", "--config", str(self._hub_file), *(["--secure", str(self._hub_users)] if self._hub_users else []),
                            *(tls_args(self.tls) if self.tls else []), *(["--mtls"] if self.tls and self.tls.mutual else [])]
         if role == MOCAP:
             return base + [MOCAP, "--config", str(self._mocap_file), "--hub", self.local_endpoint, "--swarm", self.keys.swarm,
