@@ -183,6 +183,24 @@ def test_a_secure_launch_of_fewer_robots_than_its_key_directory_gives_its_hub_on
     launch._workdir.cleanup()
 
 
+def test_a_remote_robot_gone_before_its_first_report_is_said_to_have_refused_the_run(tmp_path):
+    said = io.StringIO()
+    launch = Launch(GOSSIP, validate({"run": {"robots": 3, "duration": 5.0}}), endpoint=_endpoint(), status_to=said, remote=[1, 2],
+                    remote_args=["--set", "run.robots=3"])
+    launch.epoch = time.time()
+    launch._observed.alive = {"0", "1", "2"}
+    launch._observed.status = {"1": {"steps": 4}}  # robot 2 never reported: it stopped at the start (check_same_run)
+    launch._check_remote()
+    launch._observed.alive = {"0"}
+    launch._check_remote()
+    launch._workdir.cleanup()
+    [one, two] = said.getvalue().splitlines()
+    assert "robot 1: remote robot gone (its liveliness token went away" in one
+    assert ("robot 2: remote robot gone (before its first report: most likely it refused the run, started with another --config, "
+            "--set or script than the launch's (its error there says which); start it again with `swarmrt robot --id 2 gossip") in two
+    assert sorted(launch.lost_remote) == [1, 2]
+
+
 def test_remote_robots_and_a_robots_file_do_not_mix():
     from swarmrt.drivers.live.robots_file import RobotsFile
 

@@ -591,10 +591,16 @@ class Launch:
         if self._over():
             return  # a remote robot ends by itself at the end of the run, as the others
         gone = set(self.remote) - set(self._remote_alive())
+        with self._observed.lock:
+            reported = set(self._observed.status)
         for robot in sorted(gone - self._remote_gone):
             self.lost_remote.setdefault(robot, round(max(0.0, time.time() - self.epoch), 2))
-            self._event(robot, "remote robot gone (its liveliness token went away: its process ended or its link to the hub "
-                               "broke): its robot stopped, the others go on")
+            if str(robot) in reported:
+                why = "its liveliness token went away: its process ended or its link to the hub broke"
+            else:  # check_same_run: a robot started with another config or script stops at the start, before its first report
+                why = ("before its first report: most likely it refused the run, started with another --config, --set or "
+                       f"script than the launch's (its error there says which); start it again with `{self.remote_command(robot)}`")
+            self._event(robot, f"remote robot gone ({why}): its robot stopped, the others go on")
         for robot in sorted(self._remote_gone - gone):
             self._event(robot, "remote robot back: it joined the run again")
         self._remote_gone = gone
