@@ -462,8 +462,18 @@ def test_covered_area_is_a_swarm_metric_with_a_sensing_radius_only(tmp_path: Pat
     spec = write_spec(tmp_path, COVERED_AREA_SPEC.replace("sensing_radius = 0.4", ""), "without.toml")
     assert main(["sweep", spec, "--out", str(tmp_path / "without"), "--workers", "1"]) == 2
     err = capsys.readouterr().err
-    assert f"{spec}: `report.area.metric`: no run of this sweep records a swarm metric `covered_area` (they record lambda2," in err
+    assert (f"{spec}: `report.area.metric`: no run of this sweep records the swarm metric `covered_area`: a run records it only "
+            "with metrics.sensing_radius and a world.arena (these record lambda2,") in err
     assert not (tmp_path / "without").exists()
+
+
+def test_the_hint_for_a_swarm_metric_no_run_records_is_what_makes_a_run_record_it() -> None:
+    from swarmrt.experiments.runner import RECORDED_WITH, swarm_metrics
+
+    explicit = {"layout": "explicit", "positions": [[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]]}
+    for metric, (_, tree) in RECORDED_WITH.items():
+        assert metric not in swarm_metrics(validate({"run": {"robots": 2}, "world": explicit}))
+        assert metric in swarm_metrics(validate({"run": {"robots": 2}, **tree, "world": explicit | tree.get("world", {})})), metric
 
 
 @pytest.mark.parametrize(
@@ -488,6 +498,7 @@ def test_a_swarm_metric_some_combinations_do_not_record_is_refused_naming_one(
     assert err.startswith(f"swarmrt: error: {spec}: `report.area.metric`: the runs of combination 0 (N = 3, {without}) "
                           f"record no swarm metric `{metric}` (they record lambda2, ")
     assert f"those of combination 1 (N = 3, {with_}) do" in err and len(err.splitlines()) == 1
+    assert "exclude the first (sweep.exclude) or report another metric" in err
     assert not (tmp_path / "out").exists()
     # Without the combination that lacks it, the same measure is accepted.
     accepted = load_spec(write_spec(tmp_path, text.replace("[sweep]", f"[sweep]\nexclude = [{{ {lacking} }}]"), "accepted.toml"))

@@ -165,6 +165,15 @@ def check_swarm_measures(spec: SweepSpec, jobs: list[RunJob]) -> dict[int, tuple
     return recorded
 
 
+# What makes a run record the swarm metrics its config decides, for the message refusing one (the check itself asks
+# the code, swarm_metrics; test_sweep.py holds these hints to it).
+RECORDED_WITH = {
+    "covered_area": ("metrics.sensing_radius and a world.arena", {"metrics": {"sensing_radius": 0.3}, "world": {"arena": [2.0, 2.0]}}),
+    "collisions": ('world.kind = "pymunk"', {"world": {"kind": "pymunk"}}),
+    "velocity_without_pose": ("world.positioning = false", {"world": {"positioning": False}}),
+}
+
+
 def _not_recorded(spec: SweepSpec, measure: Measure, lacking: list[int], recorded: dict[int, tuple[str, ...]]) -> str:
     where = f"{spec.source}: `report.{measure.name}.metric`"
     having = [index for index in recorded if index not in lacking]
@@ -174,8 +183,11 @@ def _not_recorded(spec: SweepSpec, measure: Measure, lacking: list[int], recorde
         return (f"{where}: the runs of combination {first.index} ({first.label}){f' and {more} more' if more else ''} "
                 f"record no swarm metric `{measure.metric}` (they record {', '.join(recorded[first.index])}); those of "
                 f"combination {having[0]} ({combinations[having[0]].label}) do: the config decides which swarm metrics "
-                "a run records (docs/experiments.md)")
+                "a run records; exclude the first (sweep.exclude) or report another metric (docs/experiments.md)")
     names = list(dict.fromkeys(name for names in recorded.values() for name in names))
+    if measure.metric in RECORDED_WITH:
+        return (f"{where}: no run of this sweep records the swarm metric `{measure.metric}`: a run records it only with "
+                f"{RECORDED_WITH[measure.metric][0]} (these record {', '.join(names)}; docs/experiments.md)")
     return (f"{where}: no run of this sweep records a swarm metric `{measure.metric}` (they record {', '.join(names)})"
             f"{_near_miss(measure.metric, names)}; a robot.log value needs of = \"robots\"")
 
