@@ -145,13 +145,24 @@ def test_a_remote_robot_that_never_comes_ends_the_launch_with_the_command_to_sta
     said = io.StringIO()
     launch = Launch(GOSSIP, config, endpoint=_endpoint(), status_to=said, remote=[1], remote_args=["--config", "lab.toml"],
                     remote_timeout=2.0)
-    with pytest.raises(LaunchError, match=r"remote robot 1 did not come within 2 s \(--remote-timeout\): start each on its "
-                                          r"machine with `swarmrt robot --id ID gossip --hub tcp/127\.0\.0\.1:\d+ --config lab\.toml`"):
+    with pytest.raises(LaunchError, match=r"remote robot 1 did not come within 2 s \(--remote-timeout\): start it on its "
+                                          r"machine with `swarmrt robot --id 1 gossip --hub tcp/127\.0\.0\.1:\d+ --config lab\.toml`"):
         launch.run()
     assert all(child.process.poll() is not None for child in launch.children)  # the processes it started are stopped
     assert [child.robot for child in launch.children if child.role == "robot"] == [0]
     assert "waiting for remote robot 1 (" in said.getvalue()
     assert "is loopback: only this machine (or an SSH tunnel to it) reaches the hub" in said.getvalue()
+
+
+def test_a_launch_that_gives_up_on_a_remote_robot_names_those_that_came_and_wait_on_there(monkeypatch):
+    said = io.StringIO()
+    launch = Launch(GOSSIP, validate({"run": {"robots": 3, "duration": 2.0}}), endpoint=_endpoint(), status_to=said,
+                    remote=[1, 2], remote_timeout=1.0)
+    # Robot 2 came (its token is seen when the launch gives up on robot 1); nothing from here stops it.
+    monkeypatch.setattr(launch, "_wait_until_alive", lambda: (launch._observed.alive.add("2"), Launch._wait_until_alive(launch)))
+    with pytest.raises(LaunchError, match="remote robot 1 did not come within 1 s"):
+        launch.run()
+    assert "swarmrt launch: still up elsewhere, waiting for a start that will not come: remote robot 2 " in said.getvalue()
 
 
 def test_a_secure_launch_keeps_no_credentials_of_its_remote_robots_and_tells_them_to_bring_theirs(tmp_path):

@@ -432,6 +432,9 @@ class Launch:
                 self._stop_children(("world", MOCAP), wait=GRACE)
                 self._stop_children(("hub",), wait=GRACE)
                 time.sleep(0.2)  # the hub's final counters are on their way to this session
+        except LaunchError:
+            self._say_remote_run_on()  # those that came before the launch gave up (or the hub or world died) run on there
+            raise
         finally:
             self._stop_children(("robot", "world", MOCAP, "hub"), wait=GRACE)
             if self._forks is not None:
@@ -549,8 +552,10 @@ class Launch:
             if missing and now > since + budget:
                 raise LaunchError(f"not up after {budget:.0f} s: {', '.join(sorted(missing))}")
             if awaited and self.remote_timeout is not None and now > since + self.remote_timeout:
+                one = awaited[0] if len(awaited) == 1 else "ID"
                 raise LaunchError(f"{remote_said(awaited)} did not come within {self.remote_timeout:g} s "
-                                  f"(--remote-timeout): start each on its machine with `{self.remote_command('ID')}`")
+                                  f"(--remote-timeout): start {'it' if len(awaited) == 1 else 'each'} on its machine with "
+                                  f"`{self.remote_command(one)}`")
             if now >= next_status:
                 up = len(started) + len(remote) - len(missing) - len(awaited)
                 waiting = f", waiting for {remote_said(awaited)} ({now - since:.0f} s)" if awaited else ""
@@ -623,7 +628,7 @@ class Launch:
             time.sleep(0.05)
 
     def _say_remote_run_on(self) -> None:
-        """After a Ctrl-C: nothing reaches the remote robots to stop them, so say what they do and how to stop them."""
+        """After a Ctrl-C or a LaunchError: nothing reaches the remote robots to stop them, so say what they do and how to stop them."""
         alive = self._remote_alive()
         if not alive or self.status_to is None:
             return
