@@ -212,6 +212,41 @@ def test_a_remote_robot_gone_before_its_first_report_is_said_to_have_refused_the
     assert sorted(launch.lost_remote) == [1, 2]
 
 
+class _Bus:
+    """The launcher's side of a session, without a hub: the callbacks it declares, by key."""
+
+    def __init__(self) -> None:
+        self.callbacks: dict[str, object] = {}
+
+    def liveliness(self):
+        return self
+
+    def declare_subscriber(self, key, callback, **_):
+        self.callbacks[str(key)] = callback
+
+    def declare_queryable(self, key, callback):
+        self.callbacks[str(key)] = callback
+
+    def report(self, keys: Keys, robot: int, status: dict) -> None:
+        payload = wire.encode_report(wire.Report([], status))
+        sample = type("Sample", (), {"key_expr": keys.of("log", robot), "payload": type("P", (), {"to_bytes": lambda self: payload})()})
+        self.callbacks[keys.of("log")](sample)
+
+
+def test_a_remote_robot_restarted_by_hand_counts_the_steps_of_both_its_processes():
+    launch = Launch(GOSSIP, validate({"run": {"robots": 2, "duration": 4.0}}), endpoint=_endpoint(), status_to=None, remote=[1])
+    bus = _Bus()
+    launch._listen(bus)
+    bus.report(launch.keys, 0, {"steps": 40, "session": "a"})
+    bus.report(launch.keys, 1, {"steps": 15, "session": "b"})  # killed 1.5 s into the run, its last report
+    launch._observed.sessions[1]["b"] -= 2.0  # ... 2 s before the next process reported
+    bus.report(launch.keys, 1, {"steps": 20, "session": "c"})  # started again by hand 2 s later: 20 steps to the end
+    launch.ran_for = 4.0
+    launch._workdir.cleanup()
+    summary = launch.summary()
+    assert summary["live_robot_steps"] == 75 and summary["live_robots_reported"] == 2 and summary["live_robots_twice"] == []
+
+
 def test_remote_robots_and_a_robots_file_do_not_mix():
     from swarmrt.drivers.live.robots_file import RobotsFile
 

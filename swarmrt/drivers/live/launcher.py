@@ -151,6 +151,8 @@ class _Observed:
     rates: dict[str, float] = field(default_factory=dict)  # per second, between the hub's last two counter messages
     malformed: int = 0
     sessions: dict[int, dict[str, float]] = field(default_factory=dict)  # robot -> its reporting sessions' last report (monotonic)
+    # robot -> its reporting sessions' last status: a robot process restarted by hand (or one id run twice) counts every process's
+    session_status: dict[int, dict[str, dict[str, Any]]] = field(default_factory=dict)
     twice: set[int] = field(default_factory=set)  # robots two processes reported as at once
     lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -494,6 +496,7 @@ class Launch:
                     if any(other != session and now - last < TWICE_WINDOW for other, last in reported.items()):
                         observed.twice.add(robot)
                     reported[session] = now
+                    observed.session_status.setdefault(robot, {})[session] = report.status
                 observed.status[who] = report.status
                 observed.rows.extend((t, robot, values) for t, values in report.rows)
 
@@ -772,7 +775,8 @@ class Launch:
         """The keys of `swarmrt sim`'s summary, from the robots' and the hub's last reports, plus live-only counters."""
         robots = {who: s for who, s in self._observed.status.items() if who not in _SERVICES}
         totals: defaultdict[str, int] = defaultdict(int)
-        for status in robots.values():
+        # Every process's counts: a robot restarted by hand (or run twice) reported from each of its processes.
+        for status in [status for sessions in self._observed.session_status.values() for status in sessions.values()]:
             for name, value in status.items():
                 if isinstance(value, int) and not isinstance(value, bool):
                     totals[name] += value
