@@ -25,6 +25,11 @@ from swarmrt.drivers.live import cli as live_cli
         (["launch", "gossip", "--robots", "10", "--remote", "9-7"], "--remote 9-7: the range 9-7 runs backwards (write 7-9)"),
         (["launch", "gossip", "--robots", "10", "--remote", "7-9", "--remote-timeout", "0"], "--remote-timeout 0: a time in s, > 0"),
         (["launch", "gossip", "--remote-timeout", "60"], "--remote-timeout 60: it is for --remote robots, and none are given"),
+        (["robot", "--id", "7", "gossip", "--duration", "60"],
+         "--duration 60: only with --start; without it this process takes the run's start and duration from its launcher: "
+         "leave --duration out (or give --start now or --start EPOCH too)"),
+        (["world", "--duration", "60"], "--duration 60: only with --start; without it this process takes the run's start and "
+         "duration from its launcher: leave --duration out (or give --start now or --start EPOCH too)"),
         (["launch", "gossip", "--robots-file", "lab.toml", "--remote", "1"],
          "--remote: not with --robots-file: a mixed launch runs every robot of lab.toml on this machine (a real robot's "
          "process holds its key and reaches its bridge from here); leave --remote out"),

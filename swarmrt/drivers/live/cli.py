@@ -71,8 +71,11 @@ def _tls_options(parser: argparse.ArgumentParser, own: str) -> None:
 
 
 def _start(args: argparse.Namespace) -> dict[str, Any] | None:
-    """--start now | EPOCH (seconds since 1970) | omitted (ask the launcher)."""
+    """--start now | EPOCH (seconds since 1970) | omitted (ask the launcher, whose start gives the duration too)."""
     if args.start is None:
+        if args.duration is not None:  # it would be ignored: the launcher's start says how long the run is
+            raise ConfigError(f"--duration {args.duration:g}: only with --start; without it this process takes the run's start and "
+                              "duration from its launcher: leave --duration out (or give --start now or --start EPOCH too)")
         return None
     if args.start == "now":
         epoch = time.time()
@@ -164,6 +167,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
     from swarmrt.runtime import Script
 
     tls = _client_tls(args)
+    start = _start(args)
     die_with_launcher()
     stop = stop_on_signals()
     config = load_config(args.config, config_overrides(args))
@@ -175,7 +179,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
     with _rerun_sink(args, config) as sink:
         robot = RobotProcess(args.id, script, config, args.hub, Keys(args.swarm), _credentials(args.auth), sink, body, tls)
         try:
-            robot.run(stop, _start(args))  # a script error is printed as it happens
+            robot.run(stop, start)  # a script error is printed as it happens
         except BodyError as error:
             raise ConfigError(f"--body {args.body}: {error}") from None  # the error names the robot
     return 0
@@ -212,12 +216,13 @@ def cmd_world(args: argparse.Namespace) -> int:
     from swarmrt.drivers.live.world_process import WorldProcess
 
     tls = _client_tls(args)
+    start = _start(args)
     die_with_launcher()
     stop = stop_on_signals()
     config = load_config(args.config, config_overrides(args))
     with _rerun_sink(args, config) as sink:
         world = WorldProcess(config, args.hub, Keys(args.swarm), args.command_timeout, _credentials(args.auth), sink, _ids(args.ids), tls)
-        world.run(stop, _start(args))
+        world.run(stop, start)
     return 0
 
 
