@@ -247,6 +247,18 @@ def test_a_remote_robot_restarted_by_hand_counts_the_steps_of_both_its_processes
     assert summary["live_robot_steps"] == 75 and summary["live_robots_reported"] == 2 and summary["live_robots_twice"] == []
 
 
+def test_keys_rotate_prints_the_launch_on_the_hub_s_name(tmp_path, capsys):
+    from swarmrt.cli import main
+    from swarmrt.keys import lab
+
+    keys = lab.init(tmp_path / "lab-keys", robots=2)
+    assert main(["keys", "rotate", str(keys.root), "hub", "--san", "localhost"]) == 0
+    assert f"--remote IDS --listen tls/localhost:7447 --secure {keys.users}" in capsys.readouterr().out
+    assert main(["keys", "rotate", str(keys.root), "robot1"]) == 0  # the hub's certificate as it is
+    printed = capsys.readouterr().out
+    assert "--listen tls/localhost:7447" in printed and "HUB" not in printed
+
+
 def test_remote_robots_and_a_robots_file_do_not_mix():
     from swarmrt.drivers.live.robots_file import RobotsFile
 

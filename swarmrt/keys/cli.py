@@ -30,7 +30,11 @@ def cmd_rotate(args: argparse.Namespace) -> int:
         raise ConfigError(f"swarmrt keys rotate: {error}") from None
     print(f"renewed {', '.join(args.roles)} in {lab.root}; copy {lab.users} to the hub machine and restart the hub,")
     print("then copy each renewed role's directory (a robot's agent.key also to its Khepera) and restart its process.\n")
-    print(manifest(lab))
+    from swarmrt.keys import pki
+
+    # The commands name the hub as robots dial it: a name of its (maybe new) certificate, not a placeholder.
+    names = args.san or pki.server_names(pki.load(lab.hub / "hub.key", lab.hub / "hub.crt").cert)
+    print(manifest(lab, hub_host=names[0]))
     return 0
 
 
