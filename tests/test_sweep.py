@@ -176,7 +176,7 @@ def test_a_different_spec_does_not_mix_into_an_existing_directory(tiny_sweep: tu
         (('reduce = "min"', 'reduce = "min"\nequals = 1'), "`report.lambda2_min.equals`: reduce = min takes no condition"),
         (('reduce = "min"', 'reduce = "final"\nof = "robots"'), "`report.lambda2_min.reduce`: final needs one time series"),
         (('stats = ["mean"]', 'stats = ["average"]'), "`report.mean_speed.stats`"),
-        (('line = "metrics.epsilon"', 'line = "metrics.epsilom"'), "`report.lambda2_min.line`: metrics.epsilom is not a config key"),
+        (('line = "metrics.epsilon"', 'line = "metrics.epsilom"'), "`report.lambda2_min.line`: metrics.epsilom is not a config key; did you mean metrics.epsilon?"),
         (('line = "metrics.epsilon"', 'line = "maximum"'), "`report.lambda2_min.line`: expected a number, a config key"),
         (("[report.mean_speed]", "[report.seed]"), "`report.seed`: the name is already a column"),
         (('stats = ["mean"]', 'stats = ["mean"]\nwindow = 3'), "`report.mean_speed.window`: unknown key"),

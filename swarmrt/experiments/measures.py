@@ -25,6 +25,7 @@ NAME is the column of runs.csv; the value written there is the per-run value.
 
 from __future__ import annotations
 
+import difflib
 import math
 from dataclasses import dataclass
 from functools import cache
@@ -149,13 +150,17 @@ def reference_value(reference: Reference, config: Config) -> float | None:
     if reference in REFERENCES:
         return _computed(reference, REFERENCES[reference].inputs(config))
     node: Any = config
-    for part in reference.split("."):
+    parts = reference.split(".")
+    for depth, part in enumerate(parts):
         if isinstance(node, dict):
             node = node.get(part)
         elif isinstance(node, BaseModel) and part in type(node).model_fields:
             node = getattr(node, part)
         else:
-            raise ConfigError(f"{reference} is not a config key")
+            keys = list(type(node).model_fields) if isinstance(node, BaseModel) else []
+            close = difflib.get_close_matches(part, keys, n=1)
+            hint = f"; did you mean {'.'.join([*parts[:depth], close[0]])}?" if close else ""
+            raise ConfigError(f"{reference} is not a config key{hint}")
     if node is None:
         return None
     if isinstance(node, bool) or not isinstance(node, int | float):
