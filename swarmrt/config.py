@@ -7,8 +7,6 @@ Every section and default is documented in docs/configuration.md, generated from
 
 from __future__ import annotations
 
-import hashlib
-import json
 import re
 import tomllib
 from pathlib import Path
@@ -311,11 +309,21 @@ def _user_key(loc: tuple[Any, ...]) -> str:
     return ".".join(str(part) for part in loc if isinstance(part, int) or (_KEY.fullmatch(part) and part not in _TYPE_NAMES))
 
 
-def fingerprint(config: Config) -> str:
-    """A short digest of every value of `config` but run.duration: two processes of one live run compare
+def run_values(config: Config) -> dict[str, Any]:
+    """Every value of `config` but run.duration, as plain data: two processes of one live run compare
     theirs (the launcher hands its own with the start, and the start the duration), so that one started
-    by hand with another config is refused."""
+    by hand with another config is refused (`first_difference` names what differs)."""
     values = config.model_dump(mode="json")
     del values["run"]["duration"]
-    text = json.dumps(values, sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
+    return values
+
+
+def first_difference(mine: Any, theirs: Any, key: str = "") -> str | None:
+    """The first dotted key (sorted) whose value differs between two `run_values`, e.g. "run.seed"; None if none."""
+    if isinstance(mine, dict) and isinstance(theirs, dict):
+        for name in sorted(set(mine) | set(theirs)):
+            found = first_difference(mine.get(name), theirs.get(name), f"{key}.{name}" if key else name)
+            if found is not None:
+                return found
+        return None
+    return None if mine == theirs and type(mine) is type(theirs) else key

@@ -96,6 +96,12 @@ def test_a_robot_counts_the_deliveries_that_never_reached_it(tmp_path):
     assert len(robot._inbox(0.0)) == 4 and robot.counters["deliveries_lost"] == 3
     robot._rx.append(wire.encode_deliveries([row], 0))  # a new hub counts from 0 again: nothing lost
     assert len(robot._inbox(0.0)) == 1 and robot.counters["deliveries_lost"] == 3
+    # A process started again as robot 0 (by hand) gets the hub's count of what it sent the first one:
+    # none of that is this process's loss, only what goes missing after its first batch.
+    again = RobotProcess(0, load_script(tmp_path, "def step(robot):\n    pass\n"), validate({}), "tcp/127.0.0.1:1", KEYS)
+    for sent_before, rows in ((158, [row]), (161, [row])):  # deliveries 159-160 never arrived
+        again._rx.append(wire.encode_deliveries(rows, sent_before))
+    assert len(again._inbox(0.0)) == 2 and again.counters["deliveries_lost"] == 2
 
 
 def test_the_hub_takes_in_only_what_had_arrived_so_it_releases_however_fast_samples_come():
@@ -185,3 +191,14 @@ def test_a_launch_whose_hub_cannot_listen_ends_with_its_reason_instead_of_waitin
             launch.wait()
     assert launch.returncode == 2
     assert "Address already in use" in error and "the hub could not start" in error and "Traceback" not in error
+
+
+def test_a_stopping_hub_counts_as_left_behind_only_the_packets_it_held_longer_than_a_turn_of_its_loop():
+    # Robots that go on sending while the hub stops (remote ones after a Ctrl-C) are not a hub that ran behind.
+    from swarmrt.drivers.live.hub import _MAX_IDLE, Hub, HubConfig, HubSection
+
+    hub = Hub(HubConfig(hub=HubSection(robots=2)))
+    now = 1000.0
+    hub._incoming.extend([("tx", "tx/0", b"", now - 5 * _MAX_IDLE), ("tx", "tx/1", b"", now - 2 * _MAX_IDLE),
+                          ("pose", "pose/1", b"", now - 5 * _MAX_IDLE), ("tx", "tx/0", b"", now - _MAX_IDLE / 2)])
+    assert hub._left_behind(now) == 2

@@ -339,35 +339,37 @@ def test_a_tls_launch_s_own_processes_reach_the_hub_on_loopback_or_with_their_ce
 
 
 def test_a_robot_started_by_hand_with_another_config_or_script_is_refused_at_the_start(tmp_path):
-    # The launch hands its config's fingerprint (all but run.duration, which the start carries) and its
+    # The launch hands its config's values (all but run.duration, which the start carries) and its
     # script's SHA-256 with the start; a process started by hand compares its own before its first step.
     from live_harness import running_hub
 
-    from swarmrt.config import fingerprint
+    from swarmrt.config import first_difference, run_values
     from swarmrt.drivers.live.process import check_same_run
     from swarmrt.runtime import Script
 
-    launch_config = validate({"run": {"robots": 2, "duration": 3.0, "seed": 4}})
-    assert fingerprint(launch_config) == fingerprint(validate({"run": {"robots": 2, "duration": 60.0, "seed": 4}}))
-    assert fingerprint(launch_config) != fingerprint(validate({"run": {"robots": 2, "seed": 5}}))
+    launch_config = validate({"run": {"robots": 2, "duration": 3.0, "seed": 4}, "params": {"gain": 0.5}})
+    assert first_difference(run_values(launch_config), run_values(validate({"run": {"robots": 2, "duration": 60.0, "seed": 4},
+                                                                             "params": {"gain": 0.5}}))) is None
+    assert first_difference(run_values(launch_config), run_values(validate({"run": {"robots": 2, "seed": 4},
+                                                                             "params": {"gain": 1}}))) == "params.gain"
     edited = tmp_path / "gossip.py"
     edited.write_text(GOSSIP.read_text() + "\n# edited\n")
-    start = {"epoch": 0.0, "duration": 3.0, "config": fingerprint(launch_config), "script": Script.load(GOSSIP).sha256}
-    check_same_run(start, "robot 1", fingerprint(launch_config), Script.load(GOSSIP).sha256)
-    check_same_run({"epoch": 0.0, "duration": 3.0}, "robot 1", "anything", "anything")  # --start now: nothing to compare
+    start = {"epoch": 0.0, "duration": 3.0, "config": run_values(launch_config), "script": Script.load(GOSSIP).sha256}
+    check_same_run(start, "robot 1", launch_config, Script.load(GOSSIP).sha256)
+    check_same_run({"epoch": 0.0, "duration": 3.0}, "robot 1", validate({}), "anything")  # --start now: nothing to compare
     with pytest.raises(ConfigError, match="robot 1: its script is not the launch's"):
-        check_same_run(start, "robot 1", fingerprint(launch_config), Script.load(edited).sha256)
+        check_same_run(start, "robot 1", launch_config, Script.load(edited).sha256)
 
     with running_hub("handmade", robots=2) as (endpoint, _hub), open_client(endpoint) as launcher:
         epoch = time.time() + 1.0
         launcher.declare_queryable(Keys("handmade").start, lambda query: query.reply(
             Keys("handmade").start, wire.encode_map({**start, "epoch": epoch})))
-        for extra, fault in ((["--set", "run.seed=5"], "its configuration is not the launch's"),
-                             (["--set", "run.seed=4"], None)):
-            robot = subprocess.run([*LIVE_CLI, "robot", "--id", "1", str(GOSSIP), "--hub", endpoint, "--swarm", "handmade",
-                                    "--set", "run.robots=2", *extra], capture_output=True, text=True, timeout=60)
-            if fault is None:
-                assert robot.returncode == 0, robot.stderr
-            else:
-                assert robot.returncode == 2
-                assert robot.stderr.strip().splitlines()[-1].startswith(f"swarmrt: error: robot 1: {fault} (fingerprint ")
+        common = [*LIVE_CLI, "robot", "--id", "1", str(GOSSIP), "--hub", endpoint, "--swarm", "handmade",
+                  "--set", "run.robots=2", "--set", "params.gain=0.5"]
+        refused = subprocess.run([*common, "--set", "run.seed=5"], capture_output=True, text=True, timeout=60)
+        assert refused.returncode == 2
+        assert refused.stderr.strip().splitlines()[-1] == (
+            "swarmrt: error: robot 1: its configuration is not the launch's: run.seed is 5 here, 4 in the launch; "
+            "start it with the launch's --config file and --set options, as the command the launch printed")
+        same = subprocess.run([*common, "--set", "run.seed=4"], capture_output=True, text=True, timeout=60)
+        assert same.returncode == 0, same.stderr

@@ -158,12 +158,18 @@ class Hub:
                 wait = _MAX_IDLE if not self._due else self._due[0][0] + self.config.hub.release_window - time.time()
                 if not self._incoming and wait > 0:
                     self._wake.wait(min(wait, _MAX_IDLE))
-            self.counters["unprocessed"] = len(self._incoming)  # received, never taken in: the hub ran behind
+            self.counters["unprocessed"] = self._left_behind(time.time())
             session.put(self.keys.counters, wire.encode_map(self._counters_message()))
             token.undeclare()
             tx.undeclare()
             pose.undeclare()
         return self.counters
+
+    def _left_behind(self, now: float) -> int:
+        """Packets received and never taken in, as the hub stops at `now`, that a hub keeping up would have
+        taken in: those that waited longer than one turn of its loop (`_MAX_IDLE`). What came in that last
+        turn (robots that go on sending while the hub stops, remote ones after a Ctrl-C) is not behind."""
+        return sum(1 for kind, _key, _payload, received in self._incoming if kind == "tx" and received < now - _MAX_IDLE)
 
     def _counters_message(self) -> dict[str, int]:
         """`hub/counters`: the counters, and the deliveries scheduled but not yet made (`in_flight`)."""

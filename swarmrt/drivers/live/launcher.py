@@ -63,7 +63,7 @@ import zenoh
 
 from swarmrt.bodies.base import LINK_COUNTERS
 from swarmrt.bundled import SCRIPTS
-from swarmrt.config import Config, ConfigError, LinkConfig, fingerprint
+from swarmrt.config import Config, ConfigError, LinkConfig, run_values
 from swarmrt.drivers.live import wire
 from swarmrt.drivers.live.forkserver import ForkedProcess, ForkServer
 from swarmrt.drivers.live.hub import COUNTER_NAMES
@@ -515,7 +515,7 @@ class Launch:
         def on_start(query: zenoh.Query) -> None:
             if self.epoch is not None:
                 query.reply(self.keys.start, wire.encode_map({"epoch": self.epoch, "duration": self.config.run.duration,
-                                                              "config": fingerprint(self.config), "script": self._script_sha256}))
+                                                              "config": run_values(self.config), "script": self._script_sha256}))
 
         # Entities live as long as the session (undeclared when it closes).
         session.liveliness().declare_subscriber(self.keys.of("alive"), on_alive, history=True)

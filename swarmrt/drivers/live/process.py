@@ -7,10 +7,11 @@ import signal
 import sys
 import threading
 import time
+from typing import Any
 
 import zenoh
 
-from swarmrt.config import ConfigError
+from swarmrt.config import Config, ConfigError, first_difference, run_values
 from swarmrt.drivers.live import wire
 from swarmrt.drivers.live.session import WAIT_NOTICE, Keys
 from swarmrt.lifetime import signal_on_parent_death
@@ -58,15 +59,25 @@ def wait_for_start(session: zenoh.Session, keys: Keys, stop: threading.Event, wh
     return None
 
 
-def check_same_run(start: dict, who: str, config: str, script: str | None = None) -> None:
-    """ConfigError unless this process's config fingerprint (and script SHA-256) are those the launcher's
-    start carries: a process started by hand elsewhere with another --config, --set or script would run
+def check_same_run(start: dict, who: str, config: Config, script: str | None = None) -> None:
+    """ConfigError unless this process's config (and script SHA-256) are those the launcher's start
+    carries: a process started by hand elsewhere with another --config, --set or script would run
     another experiment in the same swarm. A start without them (given with --start) is not checked."""
-    if "config" in start and start["config"] != config:
-        raise ConfigError(f"{who}: its configuration is not the launch's (fingerprint {config}, the launch's {start['config']}): "
-                          "start it with the launch's --config file and --set options, as the command the launch printed")
+    if "config" in start:
+        mine = run_values(config)
+        key = first_difference(mine, start["config"])
+        if key is not None:
+            here, there = (_value_at(values, key) for values in (mine, start["config"]))
+            raise ConfigError(f"{who}: its configuration is not the launch's: {key} is {here!r} here, {there!r} in the launch; "
+                              "start it with the launch's --config file and --set options, as the command the launch printed")
     if script is not None and "script" in start and start["script"] != script:
         raise ConfigError(f"{who}: its script is not the launch's (another SHA-256): copy the launch's script to this machine")
+
+
+def _value_at(values: Any, key: str) -> Any:
+    for name in key.split("."):
+        values = values.get(name) if isinstance(values, dict) else None
+    return values
 
 
 def sleep_until(deadline: float, stop: threading.Event) -> None:

@@ -40,7 +40,7 @@ from typing import Any
 
 import zenoh
 
-from swarmrt.config import Config, fingerprint
+from swarmrt.config import Config
 from swarmrt.drivers.clocks import RobotClocks
 from swarmrt.drivers.collector import fewer_collections
 from swarmrt.drivers.live import wire
@@ -134,7 +134,8 @@ class RobotProcess:
                                     step_time_limit=config.run.step_time_limit)
         self.counters: Counter[str] = Counter(steps=0, deadline_misses=0, slots_skipped=0, rx_malformed=0, pose_malformed=0,
                                               deliveries_lost=0)
-        self._rx_accounted = 0  # deliveries the hub sent this robot that it has received or counted as lost
+        # Deliveries the hub sent this robot's id that it has received or counted as lost; None until the first batch.
+        self._rx_accounted: int | None = None
         self.sink = sink
         self._hub = hub
         self._credentials = credentials
@@ -185,7 +186,7 @@ class RobotProcess:
         token = session.liveliness().declare_token(self.keys.of("alive", self.id))
         start = start or wait_for_start(session, self.keys, stop, who=said_as(f"swarmrt robot {self.id}"))
         if start is not None:
-            check_same_run(start, f"robot {self.id}", fingerprint(self.config), self.runtime.script.sha256 or None)
+            check_same_run(start, f"robot {self.id}", self.config, self.runtime.script.sha256 or None)
         if start is not None:
             with fewer_collections():
                 self._tick(start, stop, tx, log, local)
@@ -344,7 +345,11 @@ class RobotProcess:
                 self.counters["rx_malformed"] += 1
                 continue
             # The hub counts what it sent: a batch that starts past what arrived means batches lost on the
-            # way (Zenoh drops what a loaded machine cannot carry); one that starts before is a new hub.
+            # way (Zenoh drops what a loaded machine cannot carry); one that starts before is a new hub. What
+            # it sent before this process's first batch went to an earlier process of this id (a robot
+            # restarted by hand), or was sent before this one subscribed: none of it is this process's loss.
+            if self._rx_accounted is None:
+                self._rx_accounted = sent_before
             if sent_before >= self._rx_accounted:
                 self.counters["deliveries_lost"] += sent_before - self._rx_accounted
             self._rx_accounted = sent_before + len(deliveries)

@@ -24,7 +24,7 @@ from typing import Any
 
 import zenoh
 
-from swarmrt.config import Config, fingerprint
+from swarmrt.config import Config
 from swarmrt.drivers.live import wire
 from swarmrt.drivers.live.process import check_same_run, said_as, sleep_until, wait_for_start
 from swarmrt.drivers.live.robot_process import REPORT_PERIOD
@@ -91,7 +91,7 @@ class WorldProcess:
             if start is None:
                 start = self._announce_until_start(session, stop)
             if start is not None:
-                check_same_run(start, "the world", fingerprint(self.config))
+                check_same_run(start, "the world", self.config)
                 self._tick(session, log, start, stop)
             status = dict(self.counters)
             log.put(wire.encode_report(wire.Report(self._take_rows(), status)))
