@@ -113,7 +113,7 @@ def _series(chunks, path: str, component: str) -> list[tuple[float, list]]:
 
 def test_a_mixed_swarm_runs_connectivity_with_tracked_poses(tmp_path, key_file, monkeypatch):
     monkeypatch.setattr(launcher_module, "STARTUP_BASE", 150.0)  # 9 processes importing numpy on a shared 2-core machine
-    duration, untrack_at, kill_at, stream_stop, stream_resume = 30.0, 8.0, 18.0, 22.0, 25.5
+    duration, untrack_at, kill_at, stream_stop, stream_resume = 20.0, 5.0, 10.0, 13.0, 16.5
     still: dict[str, np.ndarray] = {}
     config = validate({
         "run": {"robots": 5, "duration": duration, "seed": 1},
