@@ -239,7 +239,8 @@ def test_a_remote_robot_restarted_by_hand_counts_the_steps_of_both_its_processes
     launch._listen(bus)
     bus.report(launch.keys, 0, {"steps": 40, "session": "a"})
     bus.report(launch.keys, 1, {"steps": 15, "session": "b"})  # killed 1.5 s into the run, its last report
-    launch._observed.sessions[1]["b"] -= 2.0  # ... 2 s before the next process reported
+    last, status = launch._observed.sessions[1]["b"]
+    launch._observed.sessions[1]["b"] = (last - 2.0, status)  # ... 2 s before the next process reported
     bus.report(launch.keys, 1, {"steps": 20, "session": "c"})  # started again by hand 2 s later: 20 steps to the end
     launch.ran_for = 4.0
     launch._workdir.cleanup()

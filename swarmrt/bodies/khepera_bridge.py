@@ -88,7 +88,6 @@ IR_FULL_SCALE = 1023
 # ARGoS's Khepera IV fit r = A / (d + B) for d >= SATURATION (r = 1 below); see the module docstring.
 IR_FIT = {"a": 0.0100527, "b": 0.000163144, "saturation": 0.009889556}
 US_NEAR = 0.25  # m, the ultrasound's shortest distance
-LINK = LINK_COUNTERS  # prefix of the bridge's counters in the robot's report (bodies.base)
 
 
 def ir_distance(raw: int) -> float:
@@ -187,7 +186,7 @@ class KheperaBridge:
         self._host = proto.HostSession(self.key)
         self._lock = threading.Lock()
         self._counters: Counter[str] = Counter(
-            {f"{LINK}{name}": 0 for name in ("commands_sent", "telemetry_received", "rejected", "hellos_sent",
+            {f"{LINK_COUNTERS}{name}": 0 for name in ("commands_sent", "telemetry_received", "rejected", "hellos_sent",
                                               "sessions", "watchdog_trips", "held_stops", "velocity_without_pose",
                                               "silences")}
         )
@@ -241,7 +240,7 @@ class KheperaBridge:
         with self._lock:
             if units is None:
                 units = (0, 0)
-                self._counters[f"{LINK}velocity_without_pose"] += 1
+                self._counters[f"{LINK_COUNTERS}velocity_without_pose"] += 1
             self._units = units
             self._commanded_at = time.monotonic()
             self._scripted = True
@@ -265,15 +264,15 @@ class KheperaBridge:
         """Link quality: integer counts (summed over robots by the launcher) and round-trip times (ms)."""
         with self._lock:
             values: dict[str, float] = dict(self._counters)
-            values.update({f"{LINK}rejected_{reason}": n for reason, n in self._rejected_by.items()})
+            values.update({f"{LINK_COUNTERS}rejected_{reason}": n for reason, n in self._rejected_by.items()})
             if self._rtt:
-                values[f"{LINK}rtt_ms_median"] = round(1000 * statistics.median(self._rtt), 3)
-                values[f"{LINK}rtt_ms_last"] = round(1000 * self._rtt[-1], 3)
+                values[f"{LINK_COUNTERS}rtt_ms_median"] = round(1000 * statistics.median(self._rtt), 3)
+                values[f"{LINK_COUNTERS}rtt_ms_last"] = round(1000 * self._rtt[-1], 3)
             if self._telemetry is not None and self._agent_first is not None:
                 now, first = self._telemetry.counters, self._agent_first
                 refused = ("malformed", "bad_mac", "wrong_session", "replayed", "not_owner", "rate_limited")
                 # max(0, ...): an agent that restarted counts from 0 again
-                values[f"{LINK}robot_refused"] = max(0, sum(getattr(now, n) - getattr(first, n) for n in refused))
+                values[f"{LINK_COUNTERS}robot_refused"] = max(0, sum(getattr(now, n) - getattr(first, n) for n in refused))
         return values
 
     def fault(self) -> str | None:
@@ -288,7 +287,7 @@ class KheperaBridge:
         with self._lock:
             silent = self._stream.is_set() and time.monotonic() - self._heard_at > SILENCE
             if silent and not self._silent:
-                self._counters[f"{LINK}silences"] += 1
+                self._counters[f"{LINK_COUNTERS}silences"] += 1
             self._silent = silent
         return silent
 
@@ -341,20 +340,20 @@ class KheperaBridge:
         hello = self._host.hello()
         self._transmit(proto.encode_hello(hello, self.key))
         with self._lock:
-            self._counters[f"{LINK}hellos_sent"] += 1
+            self._counters[f"{LINK_COUNTERS}hellos_sent"] += 1
 
     def _send_command(self, now: float) -> None:
         with self._lock:
             if self._scripted and now - self._commanded_at > self.hold:
                 if self._units != (0, 0):
-                    self._counters[f"{LINK}held_stops"] += 1
+                    self._counters[f"{LINK_COUNTERS}held_stops"] += 1
                 self._units = (0, 0)
             left, right = self._units
         msg = self._host.command(proto.speed_units_to_um_s(left), proto.speed_units_to_um_s(right),
                                  us_mask=proto.US_MASK_ALL)
         self._transmit(proto.encode_command(msg, self.key))
         with self._lock:
-            self._counters[f"{LINK}commands_sent"] += 1
+            self._counters[f"{LINK_COUNTERS}commands_sent"] += 1
             self._sent_at[msg.seq] = now
             if len(self._sent_at) > 4 * RTT_WINDOW:  # never acknowledged (lost): forget the oldest
                 for seq in sorted(self._sent_at)[: len(self._sent_at) - RTT_WINDOW]:
@@ -368,7 +367,7 @@ class KheperaBridge:
             self._socket.send(data)
         except OSError:  # e.g. ICMP unreachable from an earlier datagram; the link counters show it
             with self._lock:
-                self._counters[f"{LINK}send_errors"] += 1
+                self._counters[f"{LINK_COUNTERS}send_errors"] += 1
 
     def _receive_until(self, deadline: float) -> None:
         assert self._socket is not None
@@ -394,14 +393,14 @@ class KheperaBridge:
             telemetry = self._host.accept(data)
         except proto.ProtocolError as error:
             with self._lock:
-                self._counters[f"{LINK}rejected"] += 1
+                self._counters[f"{LINK_COUNTERS}rejected"] += 1
                 self._rejected_by[error.reason] += 1
             return
         with self._lock:
-            self._counters[f"{LINK}telemetry_received"] += 1
+            self._counters[f"{LINK_COUNTERS}telemetry_received"] += 1
             self._heard_at = now
             if proto.Flags.HELLO_REPLY in telemetry.flags:
-                self._counters[f"{LINK}sessions"] += 1
+                self._counters[f"{LINK_COUNTERS}sessions"] += 1
                 if proto.Flags.OWNED_BY_OTHER in telemetry.flags:
                     self._refused_hello = "the robot is driven by another host (it frees up 300 ms after that host falls silent)"
                     self._host.session = None  # ask again later
@@ -415,7 +414,7 @@ class KheperaBridge:
                     del self._sent_at[seq]
             tripped = proto.Flags.WATCHDOG_TRIPPED in telemetry.flags
             if tripped and not self._tripped:
-                self._counters[f"{LINK}watchdog_trips"] += 1
+                self._counters[f"{LINK_COUNTERS}watchdog_trips"] += 1
             self._tripped = tripped
             if self._agent_first is None:
                 self._agent_first = telemetry.counters

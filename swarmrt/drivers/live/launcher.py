@@ -71,7 +71,7 @@ from swarmrt.drivers.live.mocap_process import MOCAP
 from swarmrt.drivers.live.observer import Observer
 from swarmrt.drivers.live.process import LAUNCHER_PID_ENV
 from swarmrt.drivers.live.remote import check_listen, id_ranges, mtls_files, remote_said, tls_args
-from swarmrt.drivers.live.security import is_loopback, launch_credentials
+from swarmrt.drivers.live.security import is_loopback, launch_credentials, robot_of_user
 from swarmrt.drivers.live.session import (DEFAULT_ENDPOINT, DEFAULT_SWARM, HUB, Keys, Tls, free_loopback_port, open_client,
                                           robot_id_of)
 from swarmrt.drivers.live.robots_file import RobotsFile
@@ -150,9 +150,9 @@ class _Observed:
     counters_stamp: float = 0.0  # wall time the last counters arrived
     rates: dict[str, float] = field(default_factory=dict)  # per second, between the hub's last two counter messages
     malformed: int = 0
-    sessions: dict[int, dict[str, float]] = field(default_factory=dict)  # robot -> its reporting sessions' last report (monotonic)
-    # robot -> its reporting sessions' last status: a robot process restarted by hand (or one id run twice) counts every process's
-    session_status: dict[int, dict[str, dict[str, Any]]] = field(default_factory=dict)
+    # robot -> {its reporting sessions: (monotonic time, status) of their last report}: a robot process restarted by
+    # hand (or one id run twice) counts every process's steps
+    sessions: dict[int, dict[str, tuple[float, dict[str, Any]]]] = field(default_factory=dict)
     twice: set[int] = field(default_factory=set)  # robots two processes reported as at once
     lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -314,8 +314,8 @@ class Launch:
         lines = users.read_text().splitlines()
 
         def outside(line: str) -> bool:
-            user = line.partition(":")[0].strip()
-            return user.startswith("robot") and user[5:].isdigit() and int(user[5:]) >= robots
+            robot = robot_of_user(line.partition(":")[0].strip())
+            return robot is not None and robot >= robots
 
         if not any(outside(line) for line in lines):
             return users
@@ -493,10 +493,9 @@ class Launch:
                 if robot is not None:
                     session = str(report.status.get("session"))
                     reported = observed.sessions.setdefault(robot, {})
-                    if any(other != session and now - last < TWICE_WINDOW for other, last in reported.items()):
+                    if any(other != session and now - last < TWICE_WINDOW for other, (last, _) in reported.items()):
                         observed.twice.add(robot)
-                    reported[session] = now
-                    observed.session_status.setdefault(robot, {})[session] = report.status
+                    reported[session] = (now, report.status)
                 observed.status[who] = report.status
                 observed.rows.extend((t, robot, values) for t, values in report.rows)
 
@@ -776,7 +775,7 @@ class Launch:
         robots = {who: s for who, s in self._observed.status.items() if who not in _SERVICES}
         totals: defaultdict[str, int] = defaultdict(int)
         # Every process's counts: a robot restarted by hand (or run twice) reported from each of its processes.
-        for status in [status for sessions in self._observed.session_status.values() for status in sessions.values()]:
+        for status in [status for sessions in self._observed.sessions.values() for _, status in sessions.values()]:
             for name, value in status.items():
                 if isinstance(value, int) and not isinstance(value, bool):
                     totals[name] += value

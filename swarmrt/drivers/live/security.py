@@ -75,7 +75,7 @@ def _rule(rule_id: str, messages: list[str], key_exprs: list[str], flow: str = "
     return {"id": rule_id, "permission": "allow", "flows": [flow], "messages": messages, "key_exprs": key_exprs}
 
 
-def _robot_of(user: str) -> int | None:
+def robot_of_user(user: str) -> int | None:
     """The robot whose keys a user name gives (robot<r>: r), or None."""
     return int(user[5:]) if user.startswith("robot") and user[5:].isdigit() else None
 
@@ -89,7 +89,7 @@ def check_login(role: str, robot: int | None, credentials: tuple[str, str] | Non
         return
     user = credentials[0]
     if robot is not None:
-        if _robot_of(user) != robot:
+        if robot_of_user(user) != robot:
             raise ConfigError(f"--auth: robot {robot} must log in as robot{robot}, but its credentials are user {user!r}: "
                              f"the hub's access control would deny everything it sends")
     elif not user.startswith(role):
@@ -99,7 +99,7 @@ def check_login(role: str, robot: int | None, credentials: tuple[str, str] | Non
 
 def _role_rules(user: str, keys: Keys, robots: int) -> list[dict[str, Any]]:
     """The ingress rules of one user, from its name (ValueError for a name with no role)."""
-    r = _robot_of(user)
+    r = robot_of_user(user)
     if r is not None and r < robots:
         return [
             _rule(f"{user}-put", ["put"], [keys.of(kind, r) for kind in ("tx", "cmd", "sense", "log")]),
