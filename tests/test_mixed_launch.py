@@ -135,6 +135,7 @@ def test_a_mixed_swarm_runs_connectivity_with_tracked_poses(tmp_path, key_file, 
             time.sleep(max(0.0, launch.epoch + kill_at - time.time()))
             fleet.kill(2)
             time.sleep(max(0.0, launch.epoch + stream_stop - time.time()))
+            after_kill = launch._observed.status["2"]["link_telemetry_received"]  # a report 2-3 s after the kill
             fleet.motive.stop_stream()
             # Lost after the staleness time (0.5 s); then the scripts hold their robots still.
             for label, at in (("from", stream_stop + 1.2), ("to", stream_resume - 0.2)):
@@ -175,7 +176,8 @@ def test_a_mixed_swarm_runs_connectivity_with_tracked_poses(tmp_path, key_file, 
     # The robots whose emulator lives went on to the end; robot 2's bridge saw its telemetry stop.
     statuses = launch._observed.status
     assert all(statuses[str(r)]["time"] >= duration - 1.0 for r in (0, 1, 3, 4))
-    assert statuses["2"]["link_telemetry_received"] < 50 * (kill_at + 1)  # 50 Hz telemetry, none after the kill
+    # Its telemetry (50 Hz from its connection, before the run's start too) ended with the kill.
+    assert 50 * kill_at <= statuses["2"]["link_telemetry_received"] == after_kill
     # The recording shows all five robots, each slot stamped on the slot clock.
     with pytest.warns(match="no footer"):
         chunks = list(RrdReader(rrd).stream().to_chunks())

@@ -62,7 +62,9 @@ def _tiny(spec_text: str) -> dict:
 @pytest.mark.timeout(900)  # ~90 s on an idle 2-core machine; building and unpacking 1 GB is slow under load
 def test_the_wheel_runs_demo_sweep_and_hub_from_an_empty_directory(tmp_path: Path, pytestconfig: pytest.Config) -> None:
     # Nothing from the checkout may leak in: build from a copy of what the sdist holds, run without PYTHONPATH.
-    env = {key: value for key, value in os.environ.items() if key not in {"PYTHONPATH", "VIRTUAL_ENV"}}
+    # PYTHONDONTWRITEBYTECODE (set on some CI machines) would make every command below compile
+    # numpy, scipy and the rest from source again: the venv is this test's own, so let it cache them.
+    env = {key: value for key, value in os.environ.items() if key not in {"PYTHONPATH", "VIRTUAL_ENV", "PYTHONDONTWRITEBYTECODE"}}
     source = tmp_path / "source"
     shutil.copytree(CHECKOUT / "swarmrt", source / "swarmrt", ignore=shutil.ignore_patterns("__pycache__"))
     for name in ("pyproject.toml", "README.md", "LICENSE"):
