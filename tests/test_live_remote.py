@@ -10,6 +10,7 @@ import csv
 import io
 import json
 import os
+import re
 import shlex
 import signal
 import subprocess
@@ -112,6 +113,35 @@ def test_a_launch_waits_for_its_remote_robots_runs_with_them_and_reports_one_tha
     assert known[0] == known[1] == known[2] == robots
 
 
+def test_an_interrupted_launch_tells_its_remote_robot_to_stop():
+    endpoint = _endpoint()
+    command = [sys.executable, "-m", "swarmrt.cli", "launch", str(GOSSIP), "--robots", "2", "--duration", "60",
+               "--listen", endpoint, "--swarm", "told", "--remote", "1"]
+    launcher = subprocess.Popen(command, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    err: list[str] = []
+    reader = _lines(launcher.stderr, err)
+    robot = None
+    try:
+        assert wait_for(lambda: any("waiting for remote robot 1 (" in line for line in err), timeout=60), "".join(err)
+        [hint] = [line.strip() for line in err if line.startswith("  swarmrt robot --id ID ")]
+        robot = subprocess.Popen([*LIVE_CLI, "robot", "--id", "1", *shlex.split(hint)[4:]], stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.PIPE, text=True)
+        assert wait_for(lambda: any(line.startswith("t=") for line in err), timeout=60), "".join(err)  # the run is on
+        launcher.send_signal(signal.SIGINT)
+        # Nothing but the launch's word reaches a process it did not start: without it, the robot ran its 60 s.
+        _, robot_err = robot.communicate(timeout=30)
+        assert robot.returncode == 0, robot_err
+        assert "swarmrt robot 1: stopping, the launch said so (the launch was interrupted)" in robot_err
+        launcher.wait(timeout=60)
+        reader.join(timeout=10)
+    finally:
+        for process in (robot, launcher):
+            if process is not None and process.poll() is None:
+                process.kill()
+                process.wait()
+    assert not any("still up elsewhere" in line for line in err), "".join(err)
+
+
 def test_a_remote_robot_behind_a_lab_router_takes_the_launch_s_start_through_it():
     from swarmrt.drivers.live.session import open_router
 
@@ -154,15 +184,29 @@ def test_a_remote_robot_that_never_comes_ends_the_launch_with_the_command_to_sta
     assert "is loopback: only this machine (or an SSH tunnel to it) reaches the hub" in said.getvalue()
 
 
-def test_a_launch_that_gives_up_on_a_remote_robot_names_those_that_came_and_wait_on_there(monkeypatch):
+def test_a_launch_that_gives_up_on_a_remote_robot_tells_it_to_stop_and_names_those_still_up(monkeypatch):
+    from swarmrt.drivers.live import launcher as launcher_module
+
+    monkeypatch.setattr(launcher_module, "GRACE", 0.5)
     said = io.StringIO()
     launch = Launch(GOSSIP, validate({"run": {"robots": 3, "duration": 2.0}}), endpoint=_endpoint(), status_to=said,
                     remote=[1, 2], remote_timeout=1.0)
-    # Robot 2 came (its token is seen when the launch gives up on robot 1); nothing from here stops it.
+    # Robot 2 came (its token is seen when the launch gives up on robot 1) and stays, deaf to the launch's stop.
     monkeypatch.setattr(launch, "_wait_until_alive", lambda: (launch._observed.alive.add("2"), Launch._wait_until_alive(launch)))
+    told: list[dict] = []
+    listen = launch._listen
+
+    def listening(session) -> None:
+        session.declare_subscriber(launch.keys.stop, lambda sample: told.append(wire.decode_map(sample.payload.to_bytes())))
+        listen(session)
+
+    monkeypatch.setattr(launch, "_listen", listening)
     with pytest.raises(LaunchError, match="remote robot 1 did not come within 1 s"):
         launch.run()
-    assert "swarmrt launch: still up elsewhere, waiting for a start that will not come: remote robot 2 " in said.getvalue()
+    assert wait_for(lambda: told, timeout=10)
+    assert told[0]["why"].startswith("the launch gave up: remote robot 1 did not come within 1 s")
+    assert ("swarmrt launch: still up elsewhere after being told to stop, waiting for a start that will not come: remote robot 2 "
+            in said.getvalue())
 
 
 def test_a_secure_launch_keeps_no_credentials_of_its_remote_robots_and_tells_them_to_bring_theirs(tmp_path):
@@ -208,7 +252,7 @@ def test_a_remote_robot_gone_before_its_first_report_is_said_to_have_refused_the
     [one, two] = said.getvalue().splitlines()
     assert "robot 1: remote robot gone (its liveliness token went away" in one
     assert ("robot 2: remote robot gone (before its first report: most likely it refused the run, started with another --config, "
-            "--set or script than the launch's (its error there says which); start it again with `swarmrt robot --id 2 gossip") in two
+            "--set or script than the launch's, or on a clock off the launch's (its error there says which); start it again with `swarmrt robot --id 2 gossip") in two
     assert sorted(launch.lost_remote) == [1, 2]
 
 
@@ -374,3 +418,34 @@ def test_a_robot_started_by_hand_with_another_config_or_script_is_refused_at_the
             "start it with the launch's --config file and --set options, as the command the launch printed")
         same = subprocess.run([*common, "--set", "run.seed=4"], capture_output=True, text=True, timeout=60)
         assert same.returncode == 0, same.stderr
+
+
+def test_a_process_whose_clock_is_off_the_launchers_is_refused_at_the_start(tmp_path):
+    # The launcher's reply says its clock; the process bounds the offset by when it asked and when it was answered.
+    from live_harness import running_hub
+
+    from swarmrt.drivers.live.process import check_same_run
+
+    config = validate({"run": {"rate": 10.0}})  # tolerance: a tenth of 0.1 s
+    for offset in [(-0.004, 0.003), (0.009, 0.4), (-0.4, -0.009), (-2.0, 2.0)]:  # within, or a reply too slow to tell
+        check_same_run({"epoch": 0.0, "clock_offset": offset}, "robot 1", config)
+    with pytest.raises(ConfigError, match=r"robot 1: this machine's clock is 12 ms behind the launch's \(more than 10 ms"):
+        check_same_run({"epoch": 0.0, "clock_offset": (0.012, 0.013)}, "robot 1", config)
+    with pytest.raises(ConfigError, match="robot 1: this machine's clock is 300 ms ahead of the launch's"):
+        check_same_run({"epoch": 0.0, "clock_offset": (-0.31, -0.3)}, "robot 1", config)
+
+    # A robot process on a clock half a second ahead: the launcher's queryable says its own time.
+    ahead = tmp_path / "ahead"
+    ahead.mkdir()
+    (ahead / "sitecustomize.py").write_text("import time\n_time = time.time\ntime.time = lambda: _time() + 0.5\n")
+    with running_hub("skewed", robots=2) as (endpoint, _hub), open_client(endpoint) as launcher:
+        epoch = time.time() + 1.0
+        launcher.declare_queryable(Keys("skewed").start, lambda query: query.reply(
+            Keys("skewed").start, wire.encode_map({"epoch": epoch, "duration": 1.0, "now": time.time()})))
+        command = [*LIVE_CLI, "robot", "--id", "1", str(GOSSIP), "--hub", endpoint, "--swarm", "skewed", "--set", "run.robots=2"]
+        skewed = subprocess.run(command, capture_output=True, text=True, timeout=60,
+                                env={**os.environ, "PYTHONPATH": os.pathsep.join([str(ahead), os.environ.get("PYTHONPATH", "")])})
+        assert skewed.returncode == 2, skewed.stderr
+        assert re.search(r"robot 1: this machine's clock is (4[5-9]\d|500) ms ahead of the launch's", skewed.stderr), skewed.stderr
+        on_time = subprocess.run(command, capture_output=True, text=True, timeout=60)
+        assert on_time.returncode == 0, on_time.stderr

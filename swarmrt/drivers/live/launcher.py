@@ -397,46 +397,11 @@ class Launch:
             # Waiting for the hub ends if it exits (a port in use): its error is above, the reason here.
             with open_client(self.local_endpoint, self._credentials.get("observer"), self._client_tls.get("observer"),
                              check=lambda: self._check_children(starting=True)) as session:
-                self._listen(session)
-                self.observer.listen(session)
-                if self.simulated:
-                    self.spawn("world")
-                if self.real:
-                    self.spawn(MOCAP)
-                for robot in self.local:
-                    self.spawn("robot", robot)
-                self._say_how_to_start_remote()
-                observing = threading.Event()
                 try:
-                    self._wait_until_alive()
-                    self._wait_until_tracked()
-                    self.startup_time = time.monotonic() - started
-                    self.epoch = time.time() + START_MARGIN
-                    observer = threading.Thread(target=self.observer.run, args=(self.epoch, self.config.run.duration, observing))
-                    observer.start()
-                    try:
-                        self._watch(self.epoch + self.config.run.duration)
-                        observer.join(GRACE)  # a late observer finishes the run's last slots
-                    finally:
-                        observing.set()
-                        observer.join()
-                except KeyboardInterrupt:
-                    self.interrupted = True  # Ctrl-C ends the run like its duration does, summary included
-                    self._status(None)
-                if self.epoch is not None:
-                    self.ran_for = min(self.config.run.duration, max(0.0, time.time() - self.epoch))
-                # Robots first: a real robot's process stops its robot as it exits.
-                self._stop_children(("robot",), wait=GRACE, let_finish=not self.interrupted)
-                if self.interrupted:
-                    self._say_remote_run_on()
-                else:
-                    self._wait_for_remote_end()
-                self._stop_children(("world", MOCAP), wait=GRACE)
-                self._stop_children(("hub",), wait=GRACE)
-                time.sleep(0.2)  # the hub's final counters are on their way to this session
-        except LaunchError:
-            self._say_remote_run_on()  # those that came before the launch gave up (or the hub or world died) run on there
-            raise
+                    self._run_with(session, started)
+                except LaunchError as error:
+                    self._stop_remote(session, f"the launch gave up: {error}")
+                    raise
         finally:
             self._stop_children(("robot", "world", MOCAP, "hub"), wait=GRACE)
             if self._forks is not None:
@@ -446,6 +411,46 @@ class Launch:
             self._workdir.cleanup()
         self._record()
         return self.summary()
+
+    def _run_with(self, session: zenoh.Session, started: float) -> None:
+        """The run, from the launcher's session to the hub: its processes up, its duration, its processes stopped."""
+        self._listen(session)
+        self.observer.listen(session)
+        if self.simulated:
+            self.spawn("world")
+        if self.real:
+            self.spawn(MOCAP)
+        for robot in self.local:
+            self.spawn("robot", robot)
+        self._say_how_to_start_remote()
+        observing = threading.Event()
+        try:
+            self._wait_until_alive()
+            self._wait_until_tracked()
+            self.startup_time = time.monotonic() - started
+            self.epoch = time.time() + START_MARGIN
+            observer = threading.Thread(target=self.observer.run, args=(self.epoch, self.config.run.duration, observing))
+            observer.start()
+            try:
+                self._watch(self.epoch + self.config.run.duration)
+                observer.join(GRACE)  # a late observer finishes the run's last slots
+            finally:
+                observing.set()
+                observer.join()
+        except KeyboardInterrupt:
+            self.interrupted = True  # Ctrl-C ends the run like its duration does, summary included
+            self._status(None)
+        if self.epoch is not None:
+            self.ran_for = min(self.config.run.duration, max(0.0, time.time() - self.epoch))
+        # Robots first: a real robot's process stops its robot as it exits.
+        self._stop_children(("robot",), wait=GRACE, let_finish=not self.interrupted)
+        if self.interrupted:
+            self._stop_remote(session, "the launch was interrupted")
+        else:
+            self._wait_for_remote_end()
+        self._stop_children(("world", MOCAP), wait=GRACE)
+        self._stop_children(("hub",), wait=GRACE)
+        time.sleep(0.2)  # the hub's final counters are on their way to this session
 
     def _open_recording(self) -> None:
         """The collector (with `rrd`) and the launcher's own sink; the children get their urls in `command`."""
@@ -514,7 +519,8 @@ class Launch:
         def on_start(query: zenoh.Query) -> None:
             if self.epoch is not None:
                 query.reply(self.keys.start, wire.encode_map({"epoch": self.epoch, "duration": self.config.run.duration,
-                                                              "config": run_values(self.config), "script": self._script_sha256}))
+                                                              "config": run_values(self.config), "script": self._script_sha256,
+                                                              "now": time.time()}))
 
         # Entities live as long as the session (undeclared when it closes).
         session.liveliness().declare_subscriber(self.keys.of("alive"), on_alive, history=True)
@@ -604,9 +610,10 @@ class Launch:
             self.lost_remote.setdefault(robot, round(max(0.0, time.time() - self.epoch), 2))
             if str(robot) in reported:
                 why = "its liveliness token went away: its process ended or its link to the hub broke"
-            else:  # check_same_run: a robot started with another config or script stops at the start, before its first report
+            else:  # check_same_run: a robot started with another config, script or clock stops at the start, before its first report
                 why = ("before its first report: most likely it refused the run, started with another --config, --set or "
-                       f"script than the launch's (its error there says which); start it again with `{self.remote_command(robot)}`")
+                       "script than the launch's, or on a clock off the launch's (its error there says which); "
+                       f"start it again with `{self.remote_command(robot)}`")
             self._event(robot, f"remote robot gone ({why}): its robot stopped, the others go on")
         for robot in sorted(self._remote_gone - gone):
             self._event(robot, "remote robot back: it joined the run again")
@@ -629,15 +636,19 @@ class Launch:
         while self._remote_alive() and time.monotonic() < deadline:
             time.sleep(0.05)
 
-    def _say_remote_run_on(self) -> None:
-        """After a Ctrl-C or a LaunchError: nothing reaches the remote robots to stop them, so say what they do and how to stop them."""
+    def _stop_remote(self, session: zenoh.Session, why: str) -> None:
+        """After a Ctrl-C or a LaunchError: tell the swarm's processes to stop (`stop` key; the local
+        ones are stopped by signal too), wait up to GRACE s for the remote robots' tokens to go, and
+        name any still up, with what it does and how to stop it."""
+        session.put(self.keys.stop, wire.encode_map({"why": why}))
+        self._wait_for_remote_end()
         alive = self._remote_alive()
         if not alive or self.status_to is None:
             return
         doing = ("waiting for a start that will not come" if self.epoch is None else
                  f"running on without a hub to the run's end ({self.config.run.duration:g} s after its start)")
-        self.status_to.write(f"swarmrt launch: still up elsewhere, {doing}: {remote_said(alive)} "
-                             "(nothing from here stops them: Ctrl-C there)\n")
+        self.status_to.write(f"swarmrt launch: still up elsewhere after being told to stop, {doing}: {remote_said(alive)} "
+                             "(Ctrl-C there)\n")
         self.status_to.flush()
 
     def _watch(self, end: float) -> None:

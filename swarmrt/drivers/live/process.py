@@ -20,6 +20,9 @@ from swarmrt.lifetime import signal_on_parent_death
 LAUNCHER_PID_ENV = "SWARMRT_LAUNCHER_PID"
 # How often a process waiting for the start asks the launcher again.
 _START_POLL = 0.1
+# A process whose clock is off the launcher's by more than this share of a control period
+# is refused: every process sleeps to the start epoch on its own clock (sleep_until).
+CLOCK_TOLERANCE = 0.1
 
 
 def die_with_launcher() -> None:
@@ -39,14 +42,20 @@ def said_as(who: str) -> str | None:
 
 def wait_for_start(session: zenoh.Session, keys: Keys, stop: threading.Event, who: str | None = None) -> dict | None:
     """The run's start message ({"epoch": s, "duration": s or None}) from the launcher; None if stopped first.
-    With `who`, a wait past WAIT_NOTICE s is said once on stderr (a process started by hand, no launcher)."""
+    With `who`, a wait past WAIT_NOTICE s is said once on stderr (a process started by hand, no launcher).
+
+    A launcher's reply also says its clock ("now"); the start then gets "clock_offset": the
+    (least, most) the launcher's clock can be ahead of this one's, from when it was asked and
+    when it answered (check_same_run)."""
     since, said = time.monotonic(), who is None
     while not stop.is_set():
         if not said and time.monotonic() - since >= WAIT_NOTICE:
             said = True
             print(f"{who}: waiting for the run's start from its launcher (without one, give --start now or --start EPOCH)",
                   file=sys.stderr, flush=True)
+        asked = time.time()
         for reply in session.get(keys.start, timeout=1.0):
+            answered = time.time()
             if reply.ok is None:
                 continue
             try:
@@ -54,15 +63,43 @@ def wait_for_start(session: zenoh.Session, keys: Keys, stop: threading.Event, wh
             except wire.BadPayload:
                 continue
             if isinstance(start.get("epoch"), float):
+                if isinstance(start.get("now"), float):
+                    start["clock_offset"] = (start["now"] - answered, start["now"] - asked)
                 return start
         stop.wait(_START_POLL)
     return None
 
 
+def stop_when_told(session: zenoh.Session, keys: Keys, stop: threading.Event, who: str | None) -> zenoh.Subscriber:
+    """Set `stop` when the launcher says the run ends early (`stop` key); `who`, if given (a process
+    started by hand, which no signal from the launcher reaches), says so on stderr with the launcher's reason."""
+
+    def on_stop(sample: zenoh.Sample) -> None:
+        if who is not None and not stop.is_set():
+            try:
+                why = wire.decode_map(sample.payload.to_bytes()).get("why")
+            except wire.BadPayload:
+                why = None
+            print(f"{who}: stopping, the launch said so" + (f" ({why})" if isinstance(why, str) else ""), file=sys.stderr, flush=True)
+        stop.set()
+
+    return session.declare_subscriber(keys.stop, on_stop)
+
+
 def check_same_run(start: dict, who: str, config: Config, script: str | None = None) -> None:
     """ConfigError unless this process's config (and script SHA-256) are those the launcher's start
-    carries: a process started by hand elsewhere with another --config, --set or script would run
-    another experiment in the same swarm. A start without them (given with --start) is not checked."""
+    carries, and its clock is the launcher's within CLOCK_TOLERANCE of a control period: a process
+    started by hand elsewhere with another --config, --set or script would run another experiment
+    in the same swarm, and one on a clock that is off steps out of phase with the rest. A start
+    without them (given with --start) is not checked."""
+    if "clock_offset" in start:
+        least, most = start["clock_offset"]
+        tolerance = CLOCK_TOLERANCE / config.run.rate
+        if least > tolerance or most < -tolerance:  # off by more than the tolerance, however long the reply took
+            off = least if least > 0 else -most
+            raise ConfigError(f"{who}: this machine's clock is {off * 1e3:.0f} ms {'behind' if least > 0 else 'ahead of'} the launch's "
+                              f"(more than {tolerance * 1e3:g} ms, a tenth of a control period): every process steps on its own "
+                              "clock, so synchronise this machine's clock with the launch's (NTP or chrony) and start it again")
     if "config" in start:
         mine = run_values(config)
         key = first_difference(mine, start["config"])

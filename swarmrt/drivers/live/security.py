@@ -5,10 +5,10 @@ names who may connect; the user name decides the role:
 
 | user | may publish | may subscribe |
 |---|---|---|
-| `robot<r>` | `tx/r`, `cmd/r`, `sense/r`, `log/r`, liveliness `alive/r` | `rx/r`, `sense/r`, `pose/r`; may query `start` |
-| `world*` | `pose/*`, `sense/*`, `log/world`, liveliness `alive/world` | `cmd/*`; may query `start` |
+| `robot<r>` | `tx/r`, `cmd/r`, `sense/r`, `log/r`, liveliness `alive/r` | `rx/r`, `sense/r`, `pose/r`, `stop`; may query `start` |
+| `world*` | `pose/*`, `sense/*`, `log/world`, liveliness `alive/world` | `cmd/*`, `stop`; may query `start` |
 | `mocap*` | `pose/*` (put and delete), `log/mocap`, liveliness `alive/mocap` | nothing |
-| `observer*` | nothing but replies on `start` | everything of the swarm |
+| `observer*` | `stop`, and replies on `start` | everything of the swarm |
 
 A real robot's bridge runs inside its robot process, so `robot<r>` covers both a
 simulated robot and a real one (which publishes its own `sense/r` and gets its
@@ -104,7 +104,7 @@ def _role_rules(user: str, keys: Keys, robots: int) -> list[dict[str, Any]]:
         return [
             _rule(f"{user}-put", ["put"], [keys.of(kind, r) for kind in ("tx", "cmd", "sense", "log")]),
             _rule(f"{user}-token", ["liveliness_token"], [keys.of("alive", r)]),
-            _rule(f"{user}-subscribe", ["declare_subscriber"], [keys.of(kind, r) for kind in ("rx", "sense", "pose")]),
+            _rule(f"{user}-subscribe", ["declare_subscriber"], [*(keys.of(kind, r) for kind in ("rx", "sense", "pose")), keys.stop]),
             _rule(f"{user}-query", ["query"], [keys.start]),
             # A real robot's process holds its robot still while the hub is gone (robot_process).
             _rule(f"{user}-hub", ["declare_liveliness_subscriber", "liveliness_query"], [keys.of("alive", HUB)]),
@@ -114,7 +114,7 @@ def _role_rules(user: str, keys: Keys, robots: int) -> list[dict[str, Any]]:
         return [
             _rule(f"{user}-put", ["put"], [keys.of("pose"), keys.of("sense"), keys.of("log", "world")]),
             _rule(f"{user}-token", ["liveliness_token"], [keys.of("alive", "world")]),
-            _rule(f"{user}-subscribe", ["declare_subscriber"], [keys.of("cmd")]),
+            _rule(f"{user}-subscribe", ["declare_subscriber"], [keys.of("cmd"), keys.stop]),
             _rule(f"{user}-query", ["query"], [keys.start]),
         ]
     if user.startswith("mocap"):
@@ -129,6 +129,7 @@ def _role_rules(user: str, keys: Keys, robots: int) -> list[dict[str, Any]]:
             _rule(f"{user}-watch", ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"], everything),
             _rule(f"{user}-tokens", ["liveliness_token"], everything, flow="egress"),
             _rule(f"{user}-start", ["declare_queryable", "reply"], [keys.start]),
+            _rule(f"{user}-stop", ["put"], [keys.stop]),
         ]
     if user.startswith("robot") and user[5:].isdigit():
         raise ValueError(f"user {user!r} has no role in a swarm of {robots} robots (ids 0 .. {robots - 1}): give the hub "

@@ -55,6 +55,11 @@ class Keys:
         return f"{self.prefix}/start"
 
     @property
+    def stop(self) -> str:
+        """The launcher's word that the run ends early ({"why": text}): every robot and world of the swarm stops at it."""
+        return f"{self.prefix}/stop"
+
+    @property
     def counters(self) -> str:
         """The hub's counters, published periodically."""
         return f"{self.prefix}/hub/counters"

@@ -26,7 +26,7 @@ import zenoh
 
 from swarmrt.config import Config
 from swarmrt.drivers.live import wire
-from swarmrt.drivers.live.process import check_same_run, said_as, sleep_until, wait_for_start
+from swarmrt.drivers.live.process import check_same_run, said_as, sleep_until, stop_when_told, wait_for_start
 from swarmrt.drivers.live.robot_process import REPORT_PERIOD
 from swarmrt.drivers.live.security import check_login
 from swarmrt.drivers.live.session import Keys, Tls, open_client, robot_id_of
@@ -84,6 +84,7 @@ class WorldProcess:
     def run(self, stop: threading.Event, start: dict[str, Any] | None = None) -> dict[str, Any]:
         """Run until `stop` or the end of the run's duration; returns the final counters."""
         with open_client(self._hub, self._credentials, self._tls, stop, who=said_as("swarmrt world")) as session:
+            told = stop_when_told(session, self.keys, stop, said_as("swarmrt world"))
             commands = session.declare_subscriber(self.keys.of("cmd"), self._on_command)
             token = session.liveliness().declare_token(self.keys.of("alive", WORLD))
             log = session.declare_publisher(self.keys.of("log", WORLD))
@@ -96,8 +97,8 @@ class WorldProcess:
             status = dict(self.counters)
             log.put(wire.encode_report(wire.Report(self._take_rows(), status)))
             token.undeclare()
-            commands.undeclare()
-            log.undeclare()
+            for entity in (told, commands, log):
+                entity.undeclare()
         return status
 
     def _announce_until_start(self, session: zenoh.Session, stop: threading.Event) -> dict[str, Any] | None:
