@@ -30,7 +30,9 @@ remote ones, started by hand elsewhere without `--start` (`remote_command`), unt
 `remote_timeout`; they take the common start from the `start` queryable as the others do.
 The launcher did not start them, so it knows them only by their liveliness tokens: a
 remote robot whose token goes away before the run's end is reported as gone
-(`live_remote_lost`), and at the end the launcher waits for their last reports.
+(`live_remote_lost`), and at the end the launcher waits for their last reports. A remote
+robot cannot reach the recording's collector, so the launcher logs the metrics of its reports
+into the recording for it.
 
 A secure launch (`secure`) listens on plain loopback only, unless it is given the hub's TLS
 files (`tls`, `swarmrt launch --secure USERS --listen tls/ADDR:PORT --tls-ca ... --tls-cert ...
@@ -479,6 +481,7 @@ class Launch:
 
     def _listen(self, session: zenoh.Session) -> None:
         observed = self._observed
+        remote = frozenset(self.remote)
 
         def on_alive(sample: zenoh.Sample) -> None:
             with observed.lock:
@@ -503,6 +506,11 @@ class Launch:
                     reported[session] = (now, report.status)
                 observed.status[who] = report.status
                 observed.rows.extend((t, robot, values) for t, values in report.rows)
+            # A remote robot cannot reach the recording's collector (on 127.0.0.1 here): the launcher logs its
+            # script's metrics for it, on its paths and slot times (epoch + run time), as a local robot's own sink does.
+            if robot in remote and self._rerun is not None and self.epoch is not None:
+                for t, values in report.rows:
+                    self._rerun.metrics(self.epoch + t, robot, values)
 
         def on_counters(sample: zenoh.Sample) -> None:
             try:
