@@ -518,7 +518,7 @@ reduce = "min"
 """
 
 
-def test_a_robot_metric_the_first_run_did_not_log_is_a_warning_naming_what_it_logged(
+def test_a_robot_metric_no_run_logged_is_a_warning_after_the_runs_naming_what_they_logged(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     (tmp_path / "foo.py").write_text(FOO_SCRIPT)
     spec = write_spec(tmp_path, f"""
@@ -537,14 +537,12 @@ reduce = "count"
     out = tmp_path / "out"
     assert main(["sweep", spec, "--out", str(out), "--workers", "1"]) == 0
     warnings = [line for line in capsys.readouterr().err.splitlines() if ": warning: " in line]
-    assert len(warnings) == 2, warnings  # after the first run only, one line per measure
-    seed = warnings[0].split("seed ")[1][0]
     prefix = f"swarmrt sweep foo: warning: {spec}: "
-    assert warnings == [
-        f"{prefix}`report.fo_mean.metric`: no robot logged `fo` in the run of combination 0 (N = 2), seed {seed} "
-        "(it counts 0 and reduces to nan there); its robots logged foo; did you mean foo?",
-        f"{prefix}`report.lambda2_of_robots.metric`: no robot logged `lambda2` in the run of combination 0 (N = 2), "
-        f'seed {seed} (it counts 0 and reduces to nan there); its robots logged foo; `lambda2` is a swarm metric '
+    assert warnings == [  # once the runs are over (a later run may log what the first did not), one line per measure
+        f"{prefix}`report.fo_mean.metric`: no robot logged `fo` in any of the 2 runs of this sweep, so `fo_mean` is nan "
+        "in every row of runs.csv; their robots logged foo; did you mean foo?",
+        f"{prefix}`report.lambda2_of_robots.metric`: no robot logged `lambda2` in any of the 2 runs of this sweep, so "
+        "`lambda2_of_robots` is nan in every row of runs.csv; their robots logged foo; `lambda2` is a swarm metric "
         '(of = "swarm", the default)']
     # As before: the sweep goes on, the measures are nan, a count of what is there is a number.
     assert [(run["foo_count"], run["fo_mean"], run["lambda2_of_robots"]) for run in read_runs(out)] == [("4.0", "nan", "nan")] * 2

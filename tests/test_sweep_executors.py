@@ -16,6 +16,7 @@ from swarmrt.cli import main
 from swarmrt.experiments.executors import DaskExecutor, LocalExecutor
 from swarmrt.experiments.specs import load_spec
 from swarmrt.experiments.sweep import run_sweep
+from test_sweep_measures import typo_warning, warnings_in, write_rare_spec
 
 # Every robot logs how many it hears; a robot of the first run to start kills its own worker process
 # once (the marker file says it has), never the test process itself.
@@ -120,6 +121,16 @@ def test_a_sweep_begun_locally_resumes_on_dask_and_back(cluster: LocalCluster, l
         (out / "runs.csv").write_text("".join(lines[: 1 + kept]))
         assert sweep(spec, out, executor) == (4 - kept, kept)
         assert rows_without_wall_time(out) == rows_without_wall_time(local_run)
+
+
+def test_the_warning_on_robot_metrics_no_run_logged_is_the_same_on_dask(cluster: LocalCluster, tmp_path: Path) -> None:
+    """Whichever run finishes first on the cluster (one without `rare` perhaps), `rare` is logged by some: no warning;
+    the misspelt `rar` is named as with local workers (test_sweep_measures.py)."""
+    spec = write_rare_spec(tmp_path)
+    with open(tmp_path / "err.txt", "w") as err:
+        outcome = run_sweep(load_spec(spec), tmp_path / "out", DaskExecutor(cluster), progress=False, progress_to=err)
+    assert outcome.completed == 4
+    assert warnings_in((tmp_path / "err.txt").read_text()) == [typo_warning(spec, "any of the 4 runs of this sweep")]
 
 
 def test_a_dask_worker_that_dies_loses_only_its_run_which_is_retried(cluster: LocalCluster, local_run: Path, tmp_path: Path) -> None:

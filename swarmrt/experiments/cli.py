@@ -20,9 +20,11 @@ Runs are appended to runs.csv as they finish. Ctrl-C keeps every finished run;
 running the same command with the same --out resumes, skipping runs already in
 runs.csv, whichever executor ran them (with all runs done it only rewrites
 table.md and the figures). A measure of a swarm metric the runs do not record
-is refused before the first run. A spec's script is a path relative to the spec
-file's folder, or the name of a built-in example script; `--show NAME` prints a
-built-in spec to start your own from. The spec format: docs/experiments.md.
+is refused before the first run; one of a robot.log metric that no robot logged
+in any run is a warning once the runs are over. A spec's script is a path
+relative to the spec file's folder, or the name of a built-in example script;
+`--show NAME` prints a built-in spec to start your own from. The spec format:
+docs/experiments.md.
 """
 
 

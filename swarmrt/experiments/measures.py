@@ -213,6 +213,11 @@ class Measure:
             text += f" from the first sample >= {self.after_reaching} on (nan: never reached)"
         return text + (" (robot.log samples of all robots)" if self.of == "robots" else "")
 
+    @property
+    def value_without_samples(self) -> float:
+        """The per-run value of a run with no sample of `metric` (a robot metric no robot logged): 0 for count, else nan."""
+        return 0.0 if self.reduce == "count" else math.nan
+
     def value(self, times: np.ndarray, values: np.ndarray, config: Config) -> float:
         """The per-run number from this run's samples of `metric` (in time order) under `config`."""
         reducer = REDUCERS[self.reduce]

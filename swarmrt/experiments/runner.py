@@ -10,14 +10,16 @@ the measures), so a worker on another machine needs swarmrt, not the spec's file
 Before the first run, `check_swarm_measures` asks each combination's config which swarm
 metrics its runs record and refuses a swarm measure of any other name: a typo found
 after the first run would cost that run's time. robot.log values are known only by
-running: `unlogged_robot_metrics` says which measures a finished run's robots never fed.
+running, and a script may log one only on some event: `RobotMetricsSeen` gathers what the runs' robots
+logged and, once the sweep's runs are over, names each `of = "robots"` measure that none of them fed.
 """
 
 from __future__ import annotations
 
 import difflib
+import math
 import time
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -192,20 +194,61 @@ def _not_recorded(spec: SweepSpec, measure: Measure, lacking: list[int], recorde
             f"{_near_miss(measure.metric, names)}; a robot.log value needs of = \"robots\"")
 
 
-def unlogged_robot_metrics(spec: SweepSpec, result: RunResult, swarm: tuple[str, ...]) -> list[str]:
-    """One line per `of = "robots"` measure whose metric no robot of `result`'s run logged (there it counts 0 and
-    reduces to nan): what the robots did log, and a near miss among those or `swarm`, the run's swarm metrics."""
-    lines = []
-    run = f"combination {result.combination} ({spec.combinations()[result.combination].label}), seed {result.seed}"
-    for measure in spec.measures:
-        if measure.of != "robots" or measure.metric in result.robot_metrics:
-            continue
-        hint = (f'; `{measure.metric}` is a swarm metric (of = "swarm", the default)' if measure.metric in swarm
-                else _near_miss(measure.metric, result.robot_metrics))
-        lines.append(f"{spec.source}: `report.{measure.name}.metric`: no robot logged `{measure.metric}` in the run of "
-                     f"{run} (it counts 0 and reduces to nan there); its robots logged "
-                     f"{', '.join(result.robot_metrics) or 'nothing'}{hint}")
-    return lines
+class RobotMetricsSeen:
+    """The robot.log names a sweep's runs logged, for the warning on `of = "robots"` measures whose metric none logged.
+
+    A script may log a metric only on some event (a neighbour in sight, after some time), so one run without it says
+    nothing; the sweep asks once its runs are over. Each RunResult names what its robots logged, whichever executor
+    ran it. Runs already in runs.csv (a resume) are judged by their rows: a value other than the one a run without
+    the metric gets (`Measure.value_without_samples`) shows that their robots logged it."""
+
+    def __init__(self, spec: SweepSpec, earlier_rows: Sequence[dict[str, str]] = ()) -> None:
+        self.spec = spec
+        self.runs = 0  # results added: the runs of this command
+        self.logged: set[str] = set()
+        self.earlier = len(earlier_rows)
+        self.shown = {measure.metric for measure in spec.measures if measure.of == "robots"
+                      for row in earlier_rows if _shows_samples(measure, row.get(measure.name, ""))}
+
+    def add(self, result: RunResult) -> None:
+        self.runs += 1
+        self.logged.update(result.robot_metrics)
+
+    def warnings(self, swarm: Collection[str] = (), interrupted: bool = False) -> list[str]:
+        """One line per `of = "robots"` measure whose metric no robot of these runs logged (none after no run): the
+        runs, the measure's value in their rows, what their robots did log and a near miss among those, or that the
+        name is one of `swarm`, the runs' swarm metrics."""
+        if not self.runs:
+            return []
+        logged = sorted(self.logged | self.shown)  # what these runs logged, and what the rows of those before show
+        one = self.runs == 1
+        runs = "the 1 run" if one else f"any of the {self.runs} runs"
+        if self.earlier:
+            span = (f"{runs} this command ran, and the {self.earlier} already in runs.csv "
+                    f"{'has' if self.earlier == 1 else 'have'} the value of a run without it")
+        else:
+            span = f"{runs} {'finished so far' if interrupted else 'of this sweep'}"
+        lines = []
+        for measure in self.spec.measures:
+            if measure.of != "robots" or measure.metric in self.logged or measure.metric in self.shown:
+                continue
+            hint = (f'; `{measure.metric}` is a swarm metric (of = "swarm", the default)' if measure.metric in swarm
+                    else _near_miss(measure.metric, logged))
+            lines.append(f"{self.spec.source}: `report.{measure.name}.metric`: no robot logged `{measure.metric}` in "
+                         f"{span}, so `{measure.name}` is {measure.value_without_samples!r} in every row of runs.csv; "
+                         f"{'its' if one and not self.earlier else 'their'} robots logged {', '.join(logged) or 'nothing'}"
+                         f"{hint}")
+        return lines
+
+
+def _shows_samples(measure: Measure, cell: str) -> bool:
+    """Whether a runs.csv value of `measure` shows that its run had samples of the metric."""
+    try:
+        value = float(cell)
+    except ValueError:
+        return False
+    without = measure.value_without_samples
+    return not (math.isnan(value) if math.isnan(without) else value == without)
 
 
 def _near_miss(name: str, names: Sequence[str]) -> str:

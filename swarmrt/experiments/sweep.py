@@ -20,7 +20,7 @@ from typing import TextIO
 from tqdm import tqdm
 
 from swarmrt.experiments.executors import Executor, LocalExecutor
-from swarmrt.experiments.runner import check_swarm_measures, plan_runs, unlogged_robot_metrics
+from swarmrt.experiments.runner import RobotMetricsSeen, check_swarm_measures, plan_runs
 from swarmrt.experiments.spec import SweepSpec
 from swarmrt.experiments.store import RunStore
 
@@ -31,6 +31,7 @@ class SweepOutcome:
     skipped: int  # already in runs.csv when the sweep started
     completed: int  # finished by this call
     interrupted: bool
+    warnings: tuple[str, ...] = ()  # printed once the runs are over: `of = "robots"` measures no robot logged
 
 
 class _ProgressLines:
@@ -59,12 +60,14 @@ def run_sweep(spec: SweepSpec, out: Path, executor: Executor | None = None, prog
     """Run every (combination, seed) of `spec` not yet in `out`/runs.csv on `executor` (default: local
     worker processes, one per CPU). Ctrl-C stops queued runs, keeps the ones that finish, and returns.
     A swarm measure whose metric the runs do not record is a ConfigError before `out` or `executor` is
-    touched; after the first run, a warning per robots measure that run's robots never logged.
+    touched; once the runs are over (all, or those finished by Ctrl-C), a warning per `of = "robots"` measure
+    whose metric no robot of any of them logged (a metric logged only on some event may be missing from a few runs).
     Progress and warnings go to `progress_to` (default stderr): a bar on a terminal, a line every 30 s elsewhere."""
     executor = executor or LocalExecutor()
     progress_to = progress_to or sys.stderr  # the stream of the call, not of the import
     store = RunStore(out, spec)
     done = store.finished()
+    seen = RobotMetricsSeen(spec, store.rows())  # the rows already there tell which robot metrics their runs logged
     jobs = plan_runs(spec, skip=done)
     completed = 0
     interrupted = False
@@ -88,17 +91,20 @@ def run_sweep(spec: SweepSpec, out: Path, executor: Executor | None = None, prog
                 try:
                     for result in session.results():
                         store.add(result)
-                        if not completed:  # the first run is the first to tell what the script logs
-                            for warning in unlogged_robot_metrics(spec, result, recorded[result.combination]):
-                                tqdm.write(f"swarmrt sweep {spec.name}: warning: {warning}", file=progress_to)
+                        seen.add(result)
                         completed += 1
                         bar.update()
                 except KeyboardInterrupt:
                     interrupted = True
                     for result in session.drain():
                         store.add(result)
+                        seen.add(result)
                         completed += 1
                         bar.update()
         finally:
             store.close()
-    return SweepOutcome(spec.runs, len(done), completed, interrupted)
+    # Once the runs are over, not after the first: a script may log a metric only on some event, in some runs.
+    warnings = seen.warnings({name for names in recorded.values() for name in names}, interrupted)
+    for warning in warnings:
+        print(f"swarmrt sweep {spec.name}: warning: {warning}", file=progress_to, flush=True)
+    return SweepOutcome(spec.runs, len(done), completed, interrupted, tuple(warnings))
