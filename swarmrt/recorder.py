@@ -21,6 +21,10 @@ import numpy as np
 from swarmrt.commands import Command
 
 
+# The event of a robot whose script raised (its traceback follows on the next lines), in every driver.
+SCRIPT_ERROR = "script error, robot stopped:"
+
+
 @dataclass(frozen=True)
 class Packets:
     """The radio's packet counts of a run (lockstep: the driver's; live: the hub's last counters)."""

@@ -27,7 +27,7 @@ pytestmark = pytest.mark.slow
 
 GOSSIP = SCRIPTS.path("gossip")
 LIVE_CLI = [sys.executable, "-m", "swarmrt.drivers.live.cli"]
-ROBOTS, DURATION, SEED = 2, 3.0, 4
+ROBOTS, DURATION, SEED, FAIL_AT = 2, 3.0, 4, 25
 
 
 class _Said:
@@ -57,12 +57,14 @@ def _series(chunks, path: str, component: str) -> list[tuple[float, list]]:
     return sorted(rows, key=lambda row: row[0])
 
 
-def test_the_recording_holds_a_remote_robots_metrics_logged_by_the_launcher(tmp_path):
+def test_the_recording_holds_a_remote_robots_metrics_and_script_error_logged_by_the_launcher(tmp_path):
     rrd, said = tmp_path / "run.rrd", _Said()
+    script = tmp_path / "gossip.py"  # gossip, whose robot 1 fails in its last half second (both robots run it)
+    script.write_text(GOSSIP.read_text() + f"\n    if robot.id == 1 and robot.step_count == {FAIL_AT}:\n        raise RuntimeError('boom')\n")
     config = validate({"run": {"robots": ROBOTS, "duration": DURATION, "seed": SEED}})
     # The run's configuration as `swarmrt launch --robots 2 --duration 3 --seed 4` hands it to the printed command.
     remote_args = ["--set", f"run.robots={ROBOTS}", "--set", f"run.duration={DURATION}", "--set", f"run.seed={SEED}"]
-    launch = Launch(GOSSIP, config, endpoint=f"tcp/127.0.0.1:{free_loopback_port()}", status_to=said, rrd=rrd,
+    launch = Launch(script, config, endpoint=f"tcp/127.0.0.1:{free_loopback_port()}", status_to=said, rrd=rrd,
                     remote=[1], remote_args=remote_args, remote_timeout=60.0)
     runner = threading.Thread(target=launch.run)
     remote = None
@@ -99,3 +101,10 @@ def test_the_recording_holds_a_remote_robots_metrics_logged_by_the_launcher(tmp_
         assert launch.epoch <= rows[0][0] and rows[-1][0] <= launch.epoch + DURATION
         assert all(1.0 <= value[0] <= ROBOTS for _, value in rows) and rows[-1][1] == [float(ROBOTS)]  # gossip converged
     assert said.text.count("swarmrt launch: waiting for remote robot 1") == 1
+    # Its script error: in the recording at the step it failed in, and said here (only its own machine printed it).
+    errors = [(t, text) for t, [text] in _series(chunks, "/events", "TextLog:text") if text.startswith("robot 1: script error")]
+    assert len(errors) == 1 and "RuntimeError: boom" in errors[0][1], errors
+    assert errors[0][0] == pytest.approx(launch.epoch + FAIL_AT / config.run.rate, abs=1e-6)
+    assert [(robot, text.splitlines()[0]) for _, robot, text in launch.recorder.events if "script error" in text] == [
+        (1, "script error, robot stopped:")]
+    assert launch.summary()["failed_robots"] == [1]

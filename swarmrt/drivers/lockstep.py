@@ -43,7 +43,7 @@ from swarmrt.drivers.collector import fewer_collections
 from swarmrt.drivers.lockstep_workers import RobotWorkers, StepResult, close_group, split_by_x, step_group
 from swarmrt.link import LinkModel
 from swarmrt.metrics import SwarmMetrics
-from swarmrt.recorder import Frame, Packets, Recorder, run_summary
+from swarmrt.recorder import SCRIPT_ERROR, Frame, Packets, Recorder, run_summary
 from swarmrt.runtime import Packet, RobotRuntime, Script
 from swarmrt.seeding import generator
 from swarmrt.worlds import World, make_world
@@ -218,7 +218,7 @@ class LockstepSim:
         """Record a robot's script error, once."""
         if robot_id not in self._reported_failures:
             self._reported_failures.add(robot_id)
-            self.recorder.event(now, robot_id, f"script error, robot stopped:\n{failure}")
+            self.recorder.event(now, robot_id, f"{SCRIPT_ERROR}\n{failure}")
 
     def run(self, progress: bool = True) -> dict[str, Any]:
         """Step to the end; returns the summary (also what `summary.json` holds)."""

@@ -78,7 +78,7 @@ from swarmrt.drivers.live.session import (DEFAULT_ENDPOINT, DEFAULT_SWARM, HUB, 
                                           robot_id_of)
 from swarmrt.drivers.live.robots_file import RobotsFile
 from swarmrt.drivers.live.world_process import WORLD
-from swarmrt.recorder import Packets, Recorder, Sink, run_summary
+from swarmrt.recorder import SCRIPT_ERROR, Packets, Recorder, Sink, run_summary
 from swarmrt.runtime import Script
 from swarmrt.viz.processes import Collector, rerun_environment
 
@@ -504,13 +504,18 @@ class Launch:
                     if any(other != session and now - last < TWICE_WINDOW for other, (last, _) in reported.items()):
                         observed.twice.add(robot)
                     reported[session] = (now, report.status)
+                failed_before = (observed.status.get(who) or {}).get("failure")
                 observed.status[who] = report.status
                 observed.rows.extend((t, robot, values) for t, values in report.rows)
             # A remote robot cannot reach the recording's collector (on 127.0.0.1 here): the launcher logs its
-            # script's metrics for it, on its paths and slot times (epoch + run time), as a local robot's own sink does.
+            # script's metrics and its script error for it, on its paths and slot times (epoch + run time), as a
+            # local robot's own sink does.
             if robot in remote and self._rerun is not None and self.epoch is not None:
                 for t, values in report.rows:
                     self._rerun.metrics(self.epoch + t, robot, values)
+                failure = report.status.get("failure")
+                if failure and not failed_before:
+                    self._rerun.event(self.epoch + report.status.get("failure_time", 0.0), robot, f"{SCRIPT_ERROR}\n{failure}")
 
         def on_counters(sample: zenoh.Sample) -> None:
             try:
@@ -785,9 +790,10 @@ class Launch:
         for time_, robot, values in rows:
             self.recorder.metrics(time_, robot, values)
         for who, status in self._observed.status.items():
-            if status.get("failure"):  # its robot process printed it when it happened
-                self.recorder.event(status.get("failure_time", status.get("time", 0.0)), robot_id_of(who),
-                                    f"script error, robot stopped:\n{status['failure']}", printed=True)
+            if status.get("failure"):  # a local robot's process printed it when it happened; a remote one's, on its machine
+                robot = robot_id_of(who)
+                self.recorder.event(status.get("failure_time", status.get("time", 0.0)), robot,
+                                    f"{SCRIPT_ERROR}\n{status['failure']}", printed=robot not in self.remote)
 
     def summary(self) -> dict[str, Any]:
         """The keys of `swarmrt sim`'s summary, from the robots' and the hub's last reports, plus live-only counters."""

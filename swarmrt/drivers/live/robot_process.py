@@ -47,7 +47,7 @@ from swarmrt.drivers.live import wire
 from swarmrt.drivers.live.process import check_same_run, said_as, sleep_until, stop_when_told, wait_for_start
 from swarmrt.drivers.live.security import check_login
 from swarmrt.drivers.live.session import HUB, Keys, Tls, open_client
-from swarmrt.recorder import Sink
+from swarmrt.recorder import SCRIPT_ERROR, Sink
 from swarmrt.runtime import Delivery, RobotRuntime, Script
 from swarmrt.bodies import Body
 from swarmrt.commands import STOP, Command, Sensors
@@ -326,7 +326,7 @@ class RobotProcess:
         if self.runtime.failure is None or self._failure_time is not None:
             return
         self._failure_time = self.runtime.time
-        text = f"script error, robot stopped:\n{self.runtime.failure}"
+        text = f"{SCRIPT_ERROR}\n{self.runtime.failure}"
         print(f"swarmrt robot {self.id}: [t={self._failure_time:.2f} s] {text}", file=sys.stderr, flush=True)
         if self.sink is not None:
             self.sink.event(self._epoch + self._failure_time, self.id, text)
