@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -52,6 +53,19 @@ def test_live_scale_counts_each_threads_growth_between_two_readings() -> None:
     before = {("robot python", 10): 2.0, ("robot zenoh", 11): 1.0, ("hub", 20): 5.0, ("robot python", 12): 3.0}
     after = {("robot python", 10): 2.5, ("robot zenoh", 11): 1.25, ("hub", 20): 5.5, ("robot zenoh", 13): 0.25}
     assert _cpu_between(before, after) == {"robot python": 0.5, "robot zenoh": 0.5, "hub": 0.5}
+
+
+def test_live_scale_tells_zenohs_threads_from_a_named_processs_own() -> None:
+    # A forked robot's Python threads go by its name ("swarmrt robot3"), not "python": Zenoh's are told by theirs.
+    from swarmrt.bench.live_scale import thread_group
+    from swarmrt.drivers.live.session import free_loopback_port, open_router
+
+    assert [thread_group(name) for name in ("rx-0", "tx-1", "net-0", "acc-0", "app-12")] == ["zenoh"] * 5
+    assert [thread_group(name) for name in ("swarmrt robot3", "swarmrt hub", "python", "rx-", "app-1x")] == ["python"] * 5
+    with open_router([f"tcp/127.0.0.1:{free_loopback_port()}"], []):  # this process's own Zenoh runtime threads
+        names = [Path(f"/proc/self/task/{task}/comm").read_text().strip() for task in os.listdir("/proc/self/task")]
+    groups = [thread_group(name) for name in names]
+    assert groups.count("zenoh") >= 3 and "python" in groups, names
 
 
 def test_machine_rows_are_asked_for_at_the_start_or_the_end() -> None:

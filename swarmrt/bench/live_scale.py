@@ -16,6 +16,7 @@ acc, app: every session starts its own).
 from __future__ import annotations
 
 import os
+import re
 import resource
 import statistics
 import threading
@@ -49,6 +50,9 @@ def _pss_kib(pid: int) -> float | None:
     return None
 
 
+_ZENOH_THREAD = re.compile(r"(rx|tx|net|acc|app)-\d+")
+
+
 def _thread_cpu(pid: int) -> dict[tuple[int, str], float]:
     """CPU seconds (user + sys) so far of each of one process's threads, by (thread id, group):
     group "python" for Python's threads, "zenoh" for Zenoh's. A thread that ends while it is read is
@@ -63,8 +67,15 @@ def _thread_cpu(pid: int) -> dict[tuple[int, str], float]:
             name, seconds = _stat(Path(f"/proc/{pid}/task/{task}/stat"))
         except (OSError, IndexError, ValueError):
             continue
-        cpu[(int(task), "python" if name.startswith("python") else "zenoh")] = seconds
+        cpu[(int(task), thread_group(name))] = seconds
     return cpu
+
+
+def thread_group(name: str) -> str:
+    """"zenoh" for a thread of Zenoh's runtimes (named rx-0, tx-0, net-0, acc-0, app-0, ...), "python"
+    for the rest: a forked process's own threads go by its name ("swarmrt robot3"), a spawned one's by
+    the interpreter's."""
+    return "zenoh" if _ZENOH_THREAD.fullmatch(name) else "python"
 
 
 def _cpu_by_thread(launch: Launch) -> dict[tuple[str, int], float]:
