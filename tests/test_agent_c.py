@@ -672,8 +672,8 @@ def test_the_agent_and_the_python_loader_refuse_the_same_key_file_modes(build: P
     ("args", "mode", "message"),
     [
         ([], None, "--key-file is required"),
-        (["--key-file", "{key}"], 0o644, "chmod 600"),
-        (["--key-file", "{missing}"], None, "No such file"),
+        (["--key-file", "{key}"], 0o644, "swarmrt-agent: --key-file {key}: group or others may access it; run chmod 600"),
+        (["--key-file", "{missing}"], None, "swarmrt-agent: --key-file {missing}: No such file"),
         (["--key-file", "{key}", "--watchdog-ms", "0"], 0o600, "--watchdog-ms"),
         (["--key-file", "{key}", "--bind", "localhost"], 0o600, "--bind"),
         (["--key-file", "{key}", "--telemetry-hz", "many"], 0o600, "--telemetry-hz"),
@@ -688,7 +688,7 @@ def test_the_agent_refuses_to_start_without_a_usable_key_or_with_a_bad_option(
         key.chmod(mode)
     argv = [a.format(key=key, missing=tmp_path / "none.key") for a in args]
     result = subprocess.run([str(build / "swarmrt-agent-host"), *argv], capture_output=True, text=True, timeout=10)
-    assert result.returncode == 2 and message in result.stderr
+    assert result.returncode == 2 and message.format(key=key, missing=tmp_path / "none.key") in result.stderr, result.stderr
 
 
 def test_a_key_that_is_not_64_hex_digits_is_refused(build: Path, tmp_path: Path) -> None:
@@ -696,7 +696,7 @@ def test_a_key_that_is_not_64_hex_digits_is_refused(build: Path, tmp_path: Path)
     key.write_text(KEY.hex()[:-2] + "zz")
     key.chmod(0o600)
     result = subprocess.run([str(build / "swarmrt-agent-host"), "--key-file", str(key)], capture_output=True, text=True)
-    assert result.returncode == 2 and "not a key" in result.stderr
+    assert result.returncode == 2 and f"swarmrt-agent: --key-file {key}: not a key" in result.stderr, result.stderr
 
 
 @pytest.mark.parametrize("telemetry_hz", [50, 1000])

@@ -38,7 +38,7 @@ bool k4_load_key_file(const char *path, struct k4_key *key)
 {
     int fd = open(path, O_RDONLY);
     if (fd < 0) {
-        fprintf(stderr, "key file %s: %s\n", path, strerror(errno));
+        fprintf(stderr, "swarmrt-agent: --key-file %s: %s\n", path, strerror(errno));
         return false;
     }
     struct stat st;
@@ -46,16 +46,16 @@ bool k4_load_key_file(const char *path, struct k4_key *key)
     ssize_t got = -1;
     bool ok = false;
     if (fstat(fd, &st) != 0 || !S_ISREG(st.st_mode))
-        fprintf(stderr, "key file %s: not a regular file\n", path);
+        fprintf(stderr, "swarmrt-agent: --key-file %s: not a regular file\n", path);
     else if ((st.st_mode & (S_IRWXG | S_IRWXO)) != 0)
-        fprintf(stderr, "key file %s: group or others may access it; run chmod 600 %s\n", path, path);
+        fprintf(stderr, "swarmrt-agent: --key-file %s: group or others may access it; run chmod 600 %s\n", path, path);
     else if ((got = read(fd, text, sizeof text - 1)) < 0)
-        fprintf(stderr, "key file %s: %s\n", path, strerror(errno));
+        fprintf(stderr, "swarmrt-agent: --key-file %s: %s\n", path, strerror(errno));
     else {
         text[got] = '\0';
         ok = k4_parse_key(text, key);
         if (!ok)
-            fprintf(stderr, "key file %s: not a key (expected %d hex digits)\n", path, 2 * K4_KEY_LEN);
+            fprintf(stderr, "swarmrt-agent: --key-file %s: not a key (expected %d hex digits)\n", path, 2 * K4_KEY_LEN);
     }
     memset(text, 0, sizeof text);
     close(fd);

@@ -10,7 +10,8 @@
 /* Parse 64 hex digits (with optional surrounding whitespace) into *key. */
 bool k4_parse_key(const char *text, struct k4_key *key);
 
-/* Read the key in `path` into *key. On failure returns false and prints why to stderr:
+/* Read the key in `path` into *key. On failure returns false and prints why to stderr
+ * ("swarmrt-agent: --key-file PATH: ..."):
  * missing or unreadable file, not a regular file, readable or writable by group or others,
  * or not a key. */
 bool k4_load_key_file(const char *path, struct k4_key *key);
