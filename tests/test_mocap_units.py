@@ -193,3 +193,22 @@ def test_robots_given_beside_a_robots_file_are_an_error_not_ignored(tmp_path, ca
     path = _write(tmp_path, LAB)
     assert main(["launch", "gossip", "--robots", "5", "--robots-file", str(path)]) == 2
     assert f"--robots: the robots file {path} says which robots run" in capsys.readouterr().err
+
+
+def test_a_rigid_body_the_bodies_table_does_not_map_is_named_once(capsys):
+    """A rigid body named K1 in Motive while mocap.bodies says K01: the mocap process says so
+    (once), so the launch's 'does not track its rigid body' error is not the only clue."""
+    import io
+
+    from swarmrt.drivers.live.mocap_process import MocapProcess
+    from swarmrt.drivers.live.session import Keys
+    from swarmrt.mocap.config import validate_mocap
+
+    said = io.StringIO()
+    config = validate_mocap({"source": {"kind": "pose_stream", "listen": "127.0.0.1:8888"}, "bodies": {"K00": 0, "K01": 1}},
+                            "test")
+    process = MocapProcess(config, "tcp/127.0.0.1:7447", Keys("units"), events_to=said)  # never run: no hub needed
+    for time in (1.0, 1.01, 1.02):
+        process._observe("K1", (0.5, 0.5, 0.0), time)
+    assert process.events == ["rigid body 'K1' is not in mocap.bodies: ignored (mapped: K00, K01)"]
+    assert said.getvalue() == "swarmrt mocap: rigid body 'K1' is not in mocap.bodies: ignored (mapped: K00, K01)\n"

@@ -11,7 +11,8 @@ process gives its script no `pose`. A robot tracked again is published again.
 The capture client runs in its own threads (`swarmrt.mocap.capture`); this process's
 loop only reads the clock, so a stream that stops or a client that hangs cannot
 freeze it: its bodies go stale and are withdrawn. Losses, recoveries, the stream
-stopping and resuming are printed and counted; the launcher reads the counters and
+stopping and resuming are printed and counted, and so, once each, is a rigid body the
+stream carries but `mocap.bodies` does not map (a misspelt name shows up there); the launcher reads the counters and
 the tracked robots on `log/mocap`. At exit every tracked pose is withdrawn.
 """
 
@@ -65,6 +66,7 @@ class MocapProcess:
         self._last_observation: float | None = None  # no stream to stop before its first frame
         self._stream_stopped = False
         self._last_error: str | None = None
+        self._unmapped: set[str] = set()  # rigid bodies in the stream that mocap.bodies does not name, said once each
 
     def run(self, stop: threading.Event) -> dict[str, Any]:
         """Publish poses until `stop` is set; returns the final status."""
@@ -106,6 +108,9 @@ class MocapProcess:
                 self._event("capture stream resumed")
             change = self.tracker.observe(name, pose, captured)
             robot = self.config.bodies.get(name)
+            if robot is None and name not in self._unmapped:
+                self._unmapped.add(name)
+                self._event(f"rigid body {name!r} is not in mocap.bodies: ignored (mapped: {', '.join(sorted(self.config.bodies))})")
             if pose is not None and robot is not None:
                 self._poses[robot].put(wire.encode_pose(*pose, captured))
             if change is not None:
