@@ -223,7 +223,8 @@ def test_a_secure_launch_keeps_no_credentials_of_its_remote_robots_and_tells_the
 
 
 def test_a_secure_launch_of_fewer_robots_than_its_key_directory_gives_its_hub_only_their_users(tmp_path):
-    from swarmrt.drivers.live.security import hub_security, read_dictionary
+    from swarmrt.drivers.live.security import hub_security
+    from swarmrt.keys.users import read_dictionary
 
     users = tmp_path / "users.txt"  # `swarmrt keys init --robots 4`, a launch of 2 (the hub refuses robot2, robot3: no role)
     users.write_text("robot0:p0\nrobot1:p1\nrobot2:p2\nrobot3:p3\nworld:pw\nobserver:po\n")

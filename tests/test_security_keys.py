@@ -11,7 +11,8 @@ from test_agent_c import Agent, Host
 
 from swarmrt.bodies import agent_protocol as p
 from swarmrt.cli import main
-from swarmrt.drivers.live.security import hub_security, read_dictionary
+from swarmrt.drivers.live.security import hub_security
+from swarmrt.keys.users import read_dictionary
 from swarmrt.keys import lab, pki
 
 SECRETS = {"ca/ca.key", "hub/hub.key", "hub/users.txt"} | {f"{role}/{name}" for role in ("robot0", "robot1", "world", "observer", "mocap")

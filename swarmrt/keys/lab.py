@@ -19,6 +19,7 @@ from pathlib import Path
 
 from swarmrt.bodies.agent_protocol import new_key
 from swarmrt.keys import pki
+from swarmrt.keys.users import read_dictionary
 
 SERVICE_ROLES = ("world", "observer", "mocap")
 DEFAULT_SANS = ("127.0.0.1", "localhost")
@@ -84,8 +85,6 @@ def _password() -> str:
 
 
 def _read_users(lab: LabDir) -> dict[str, str]:
-    from swarmrt.drivers.live.security import read_dictionary
-
     return read_dictionary(lab.users)
 
 

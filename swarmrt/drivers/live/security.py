@@ -30,6 +30,7 @@ from typing import Any, Sequence
 
 from swarmrt.config import ConfigError
 from swarmrt.drivers.live.session import HUB, Keys, Tls
+from swarmrt.keys.users import read_dictionary
 
 ALL_MESSAGES = [
     "put",
@@ -42,19 +43,6 @@ ALL_MESSAGES = [
     "declare_liveliness_subscriber",
     "liveliness_query",
 ]
-
-
-def read_dictionary(dictionary: str | Path) -> dict[str, str]:
-    """{user: password} of a usrpwd dictionary file (ValueError on a line that is not `user:password`)."""
-    users = {}
-    for number, line in enumerate(Path(dictionary).read_text().splitlines(), start=1):
-        if not line.strip():
-            continue
-        user, sep, password = line.partition(":")
-        if not sep or not user or not password:
-            raise ValueError(f"{dictionary}:{number}: expected `user:password`")
-        users[user] = password
-    return users
 
 
 def launch_credentials(dictionary: str | Path, robots: int, services: Sequence[str] = ("world", "observer")) -> dict[str, tuple[str, str]]:
