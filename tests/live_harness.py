@@ -57,3 +57,16 @@ def children_of(pid: int) -> set[int]:
         if int(fields[1]) == pid and fields[0] != "Z":
             children.add(int(stat.parent.name))
     return children
+
+
+def wall_time_series(chunks, path: str, component: str) -> list[tuple[float, list]]:
+    """(wall time s, value) rows of one entity's temporal chunks in a recording (RrdReader), sorted by time."""
+    import pyarrow as pa
+
+    rows = []
+    for chunk in chunks:
+        if chunk.entity_path == path and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            times = batch.column("wall_time").cast(pa.int64()).to_numpy() / 1e9
+            rows.extend(zip(times.tolist(), batch.column(component).to_pylist()))
+    return sorted(rows, key=lambda row: row[0])

@@ -13,9 +13,8 @@ import sys
 import threading
 
 import numpy as np
-import pyarrow as pa
 import pytest
-from live_harness import wait_for
+from live_harness import wait_for, wall_time_series
 from rerun.chunk import RrdReader
 
 from swarmrt.bundled import SCRIPTS
@@ -44,17 +43,6 @@ class _Said:
 
     def isatty(self) -> bool:
         return False
-
-
-def _series(chunks, path: str, component: str) -> list[tuple[float, list]]:
-    """(wall time s, value) rows of one entity's temporal chunks, sorted by time."""
-    rows = []
-    for chunk in chunks:
-        if chunk.entity_path == path and not chunk.is_static:
-            batch = chunk.to_record_batch()
-            times = batch.column("wall_time").cast(pa.int64()).to_numpy() / 1e9
-            rows.extend(zip(times.tolist(), batch.column(component).to_pylist()))
-    return sorted(rows, key=lambda row: row[0])
 
 
 def test_the_recording_holds_a_remote_robots_metrics_and_script_error_logged_by_the_launcher(tmp_path):
@@ -93,7 +81,7 @@ def test_the_recording_holds_a_remote_robots_metrics_and_script_error_logged_by_
     with pytest.warns(match="no footer"):  # the collector streams; it writes no footer
         chunks = list(RrdReader(rrd).stream().to_chunks())
     for robot in range(ROBOTS):  # the remote robot's rows (logged by the launcher) as the local robot's (its own sink)
-        rows = _series(chunks, f"/robot_metrics/known_keys/{robot}", "Scalars:scalars")
+        rows = wall_time_series(chunks, f"/robot_metrics/known_keys/{robot}", "Scalars:scalars")
         times, known = launch.recorder.series("known_keys", robot)  # what it reported over Zenoh (metrics.csv)
         assert len(rows) >= 0.8 * DURATION * config.run.rate, (robot, len(rows))
         assert [value for _, value in rows] == [[float(k)] for k in known]  # each row once: a local one is not logged twice
@@ -102,7 +90,7 @@ def test_the_recording_holds_a_remote_robots_metrics_and_script_error_logged_by_
         assert all(1.0 <= value[0] <= ROBOTS for _, value in rows) and rows[-1][1] == [float(ROBOTS)]  # gossip converged
     assert said.text.count("swarmrt launch: waiting for remote robot 1") == 1
     # Its script error: in the recording at the step it failed in, and said here (only its own machine printed it).
-    errors = [(t, text) for t, [text] in _series(chunks, "/events", "TextLog:text") if text.startswith("robot 1: script error")]
+    errors = [(t, text) for t, [text] in wall_time_series(chunks, "/events", "TextLog:text") if text.startswith("robot 1: script error")]
     assert len(errors) == 1 and "RuntimeError: boom" in errors[0][1], errors
     assert errors[0][0] == pytest.approx(launch.epoch + FAIL_AT / config.run.rate, abs=1e-6)
     assert [(robot, text.splitlines()[0]) for _, robot, text in launch.recorder.events if "script error" in text] == [

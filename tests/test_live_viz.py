@@ -13,9 +13,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
 import pytest
-from live_harness import children_of, wait_for
+from live_harness import children_of, wait_for, wall_time_series
 from rerun.chunk import RrdReader
 
 from swarmrt import cli
@@ -53,17 +52,6 @@ def launched(tmp_path_factory):
     return launch, reader, list(reader.stream().to_chunks()), [process.pid for process in started]
 
 
-def _series(chunks, path: str, component: str) -> list[tuple[float, list]]:
-    """(wall time s, value) rows of one entity's temporal chunks, sorted by time."""
-    rows = []
-    for chunk in chunks:
-        if chunk.entity_path == path and not chunk.is_static:
-            batch = chunk.to_record_batch()
-            times = batch.column("wall_time").cast(pa.int64()).to_numpy() / 1e9
-            rows.extend(zip(times.tolist(), batch.column(component).to_pylist()))
-    return sorted(rows, key=lambda row: row[0])
-
-
 @pytest.mark.slow
 def test_one_recording_with_the_observers_blueprint(launched):
     launch, reader, chunks, _ = launched
@@ -77,7 +65,7 @@ def test_one_recording_with_the_observers_blueprint(launched):
 def test_the_observer_logs_every_robots_pose_on_the_slot_clock(launched):
     launch, _, chunks, _ = launched
     config = launch.config
-    rows = _series(chunks, "/world/robots", "Points2D:positions")
+    rows = wall_time_series(chunks, "/world/robots", "Points2D:positions")
     steps = round(DURATION * config.run.rate)
     assert steps - 1 <= len(rows) <= steps
     # Stamped epoch + k / rate, whatever the wall clock said when the tick ran.
@@ -93,7 +81,7 @@ def test_the_world_draws_the_links_the_hub_delivered(launched):
     launch, _, chunks, _ = launched
     config = launch.config
     layout = initial_poses(config, generator(config.run.seed, "layout"))[:, :2]
-    rows = _series(chunks, "/world/links", "LineStrips2D:strips")
+    rows = wall_time_series(chunks, "/world/links", "LineStrips2D:strips")
     drawn = [strips for t, strips in rows if t > launch.epoch + 0.5]  # every gossip robot sends every step
     # Hub and world sample on their own clocks: a tick may see no message, never most ticks.
     assert drawn and sum(1 for strips in drawn if strips) >= 0.5 * len(drawn)
@@ -111,7 +99,7 @@ def test_the_world_draws_the_links_the_hub_delivered(launched):
 def test_every_robot_process_logs_its_metrics_and_none_is_lost_at_exit(launched):
     launch, _, chunks, _ = launched
     for robot in range(ROBOTS):
-        rows = _series(chunks, f"/robot_metrics/known_keys/{robot}", "Scalars:scalars")
+        rows = wall_time_series(chunks, f"/robot_metrics/known_keys/{robot}", "Scalars:scalars")
         times, known = launch.recorder.series("known_keys", robot)  # what the robot reported over Zenoh
         assert [value for _, value in rows] == [[float(k)] for k in known]
         np.testing.assert_allclose([t for t, _ in rows], launch.epoch + np.array(times), atol=1e-6)
@@ -121,7 +109,7 @@ def test_every_robot_process_logs_its_metrics_and_none_is_lost_at_exit(launched)
 @pytest.mark.slow
 def test_true_lambda2_comes_from_the_observed_poses(launched):
     launch, _, chunks, _ = launched
-    recorded = [value[0] for _, value in _series(chunks, "/metrics/lambda2", "Scalars:scalars")]
+    recorded = [value[0] for _, value in wall_time_series(chunks, "/metrics/lambda2", "Scalars:scalars")]
     _, reported = launch.recorder.series("lambda2")
     # λ2 for every slot in which the observer knew two poses or more: on a loaded machine the
     # first poses can come a few slots late, so that is the count, not every slot of the run.
@@ -134,7 +122,7 @@ def test_true_lambda2_comes_from_the_observed_poses(launched):
 @pytest.mark.slow
 def test_the_launcher_logs_the_hubs_packet_rates(launched):
     _, _, chunks, _ = launched
-    delivered = [value[0] for _, value in _series(chunks, "/metrics/packets/delivered_per_s", "Scalars:scalars")]
+    delivered = [value[0] for _, value in wall_time_series(chunks, "/metrics/packets/delivered_per_s", "Scalars:scalars")]
     assert delivered and max(delivered) > 0
 
 
@@ -171,7 +159,7 @@ def test_a_robot_stopped_by_sigterm_flushes_its_recording(tmp_path):
                 process.wait()
     with pytest.warns(match="no footer"):
         chunks = list(RrdReader(rrd).stream().to_chunks())
-    rows = _series(chunks, "/robot_metrics/known_keys/0", "Scalars:scalars")
+    rows = wall_time_series(chunks, "/robot_metrics/known_keys/0", "Scalars:scalars")
     assert len(rows) >= steps[-1] and all(value == [1.0] for _, value in rows)
     slots = (np.array([t for t, _ in rows]) - rows[0][0]) * 10.0  # default run.rate
     np.testing.assert_allclose(slots, np.arange(len(rows)), atol=1e-4)  # every step, none lost

@@ -26,9 +26,8 @@ from pathlib import Path
 from typing import Iterator
 
 import numpy as np
-import pyarrow as pa
 import pytest
-from live_harness import wait_for
+from live_harness import wait_for, wall_time_series
 from rerun.chunk import RrdReader
 
 from swarmrt.bodies import agent_protocol as proto
@@ -101,16 +100,6 @@ def key_file(tmp_path: Path) -> Path:
     return path
 
 
-def _series(chunks, path: str, component: str) -> list[tuple[float, list]]:
-    rows = []
-    for chunk in chunks:
-        if chunk.entity_path == path and not chunk.is_static:
-            batch = chunk.to_record_batch()
-            times = batch.column("wall_time").cast(pa.int64()).to_numpy() / 1e9
-            rows.extend(zip(times.tolist(), batch.column(component).to_pylist()))
-    return sorted(rows, key=lambda row: row[0])
-
-
 def test_a_mixed_swarm_runs_connectivity_with_tracked_poses(tmp_path, key_file, monkeypatch):
     monkeypatch.setattr(launcher_module, "STARTUP_BASE", 150.0)  # 9 processes importing numpy on a shared 2-core machine
     duration, untrack_at, kill_at, stream_stop, stream_resume = 20.0, 5.0, 10.0, 13.0, 16.5
@@ -181,7 +170,7 @@ def test_a_mixed_swarm_runs_connectivity_with_tracked_poses(tmp_path, key_file, 
     # The recording shows all five robots, each slot stamped on the slot clock.
     with pytest.warns(match="no footer"):
         chunks = list(RrdReader(rrd).stream().to_chunks())
-    rows = _series(chunks, "/world/robots", "Points2D:positions")
+    rows = wall_time_series(chunks, "/world/robots", "Points2D:positions")
     full = [positions for _, positions in rows if len(positions) == 5]
     assert len(full) >= 0.7 * len(rows) > 0
     first, last = np.array(full[0]), np.array(full[-1])
