@@ -245,3 +245,15 @@ def test_bridge_drives_the_emulator_and_stops_it_at_close(key_file):
         stop.set()
         thread.join(5)
         fleet.close()
+
+
+def test_the_emulator_refuses_robots_that_start_outside_its_arena(key_file, capsys):
+    """--arena 1 1 with 3 robots at the default spacing (0.5 m: x = 0.5, 1.0, 1.5) put two of them
+    outside the walls, where the kinematic world clips them onto the wall at their first move."""
+    from swarmrt.cli import main
+
+    args = ["fake-khepera", "--port", "0", "--key-file", str(key_file), "--duration", "0.1"]
+    assert main([*args, "--robots", "3", "--arena", "1", "1"]) == 2
+    assert ("fake-khepera: robot 1 starts at (1, 0.5), outside the arena 1 x 1 (its body, radius 0.0704 m, must fit inside "
+            "the walls): give a larger --arena or a smaller --spacing") in capsys.readouterr().err
+    assert main([*args, "--robots", "3", "--arena", "1", "1", "--spacing", "0.25"]) == 0

@@ -112,6 +112,13 @@ class FakeKheperas:
             raise ValueError("watchdog, telemetry_hz and truth_hz must be > 0")
         if poses is None:
             poses = np.array([[0.5 + 0.5 * i, 0.5, 0.0] for i in range(len(ids))])
+        if arena is not None:
+            # A robot that starts outside the walls would be clipped onto them at its first move.
+            for robot_id, (x, y, _) in zip(ids, np.asarray(poses, dtype=float)):
+                if not (BODY_RADIUS <= x <= arena[0] - BODY_RADIUS and BODY_RADIUS <= y <= arena[1] - BODY_RADIUS):
+                    raise ValueError(f"robot {robot_id} starts at ({x:g}, {y:g}), outside the arena {arena[0]:g} x "
+                                     f"{arena[1]:g} (its body, radius {BODY_RADIUS:g} m, must fit inside the walls): "
+                                     f"give a larger --arena or a smaller --spacing")
         # The emulator only applies Wheels (motor units), which no pose changes; positioning
         # on or off is the bridge's business (motion capture), not the emulated body's.
         config = validate({"world": {"kind": "kinematic", "positioning": True,
