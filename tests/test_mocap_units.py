@@ -69,7 +69,11 @@ NATNET = 'source = {kind = "natnet", up_axis = "y"}\n'
     ("text", "message"),
     [
         ('[mocap]\nsource = {kind = "natnet"}\nbodies = {a = 0}\n', "`mocap.source.up_axis`: Field required"),
-        ('[mocap]\nsource = {kind = "pose_stream", up_axis = "y"}\nbodies = {a = 0}\n', "unknown key `mocap.source.up_axis`"),
+        ('[mocap]\nsource = {kind = "pose_stream", up_axis = "y"}\nbodies = {a = 0}\n',
+         'unknown key `mocap.source.up_axis`: an option of kind = "natnet", not of "pose_stream"'),
+        (f'[mocap]\n{NATNET[:-2]}, listen = "127.0.0.1:8888"}}\nbodies = {{a = 0}}\n',
+         'unknown key `mocap.source.listen`: an option of kind = "pose_stream", not of "natnet"'),
+        (f'[mocap]\n{NATNET[:-2]}, up_axes = "y"}}\nbodies = {{a = 0}}\n', "unknown key `mocap.source.up_axes`"),
         ('[mocap]\nsource = {kind = "vicon"}\nbodies = {a = 0}\n', "`mocap.source.kind`: must be one of 'natnet', 'pose_stream'"),
         (f"[mocap]\n{NATNET}bodies = {{a = 0, b = 0}}\n", "robot id(s) [0] mapped from more than one rigid body"),
         (f"[mocap]\n{NATNET}bodies = {{a = 0}}\nstaleness = 0\n", "`mocap.staleness`"),

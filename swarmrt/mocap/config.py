@@ -73,6 +73,7 @@ class PoseStreamSource(_Section):
 
 MocapSource = Annotated[NatNetSource | PoseStreamSource, Field(discriminator="kind")]
 SOURCE_KINDS = ("natnet", "pose_stream")
+SOURCE_FIELDS = {"natnet": NatNetSource, "pose_stream": PoseStreamSource}
 
 
 class MocapConfig(_Section):
@@ -123,10 +124,14 @@ def mocap_error(error: ValidationError, source: str, prefix: str, loc: tuple | N
     """
     first = error.errors()[0]
     loc = [str(part) for part in (first["loc"] if loc is None else loc)]
+    kind = None
     if len(loc) > 1 and loc[0] == "source" and loc[1] in SOURCE_KINDS:
-        del loc[1]
+        kind = loc.pop(1)
     key = ".".join([prefix, *loc])
     if first["type"] == "extra_forbidden":
+        other = [name for name, model in SOURCE_FIELDS.items() if name != kind and loc[-1] in model.model_fields]
+        if kind is not None and len(loc) == 2 and other:
+            return ConfigError(f'{source}: unknown key `{key}`: an option of kind = "{other[0]}", not of "{kind}"')
         return ConfigError(f"{source}: unknown key `{key}`")
     if first["type"] in ("union_tag_invalid", "union_tag_not_found"):
         return ConfigError(f"{source}: `{key}.kind`: must be one of {', '.join(map(repr, SOURCE_KINDS))}")
