@@ -106,6 +106,26 @@ def test_a_robot_speaks_only_for_itself(roles_hub):
     assert hub.counters["packets_in"] == 0
 
 
+def test_only_the_launchers_stop_reaches_a_robot(roles_hub):
+    # A launch that ends early tells the robots it did not start to stop (`stop` key): the observer
+    # (the launcher) may say it, a robot may hear it, and another robot may not say it for the launcher.
+    endpoint, _hub = roles_hub
+    heard: list[bytes] = []
+    with (
+        open_client(endpoint, ("robot3", ROLE_USERS["robot3"])) as robot3,
+        open_client(endpoint, ("robot4", ROLE_USERS["robot4"])) as robot4,
+        open_client(endpoint, ("observer", ROLE_USERS["observer"])) as launcher,
+    ):
+        robot3.declare_subscriber(KEYS.stop, lambda sample: heard.append(sample.payload.to_bytes()))
+        deadline = time.monotonic() + 5.0
+        while not heard and time.monotonic() < deadline:  # until robot 3's subscription has reached the hub
+            robot4.put(KEYS.stop, b"robot4")  # on its own link, before the launcher's
+            launcher.put(KEYS.stop, b"launcher")
+            wait_for(lambda: heard, timeout=0.5)
+        wait_for(lambda: len(heard) > 1, timeout=0.5)
+    assert heard and set(heard) == {b"launcher"}
+
+
 def test_motion_capture_publishes_poses_and_nothing_else(roles_hub):
     endpoint, hub = roles_hub
     heard = what_gets_through(endpoint, "mocap", [("cmd", 1), ("sense", 1), ("tx", 1), ("rx", 1)], ("pose", 1))
