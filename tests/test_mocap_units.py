@@ -126,6 +126,9 @@ def test_a_robots_file_says_who_is_real_and_who_is_simulated(tmp_path):
         (('[mocap]\nsource = {kind = "natnet", up_axis = "y"}\nbodies = {K00 = 0}', ""), "real robots [0] need a [mocap] table"),
         (('up_axis = "y"', 'up_axis = "x"'), "`mocap.source.up_axis`"),
         (('key_file = "k0.key"', 'key_file = "lost.key"'), "`robots.0`: key_file "),
+        (('key_file = "k0.key"', ''), "`robots.0`: robot 0 is a real robot (khepera:127.0.0.1:4950): give its key_file"),
+        (('body = "pymunk"', 'body = "world"'),
+         "`robots.1.body`: body 'world' is swarmrt robot's; a robots file names a simulated robot by its world kind"),
     ],
 )
 def test_a_bad_robots_file_names_the_file_and_key(tmp_path, change, message):

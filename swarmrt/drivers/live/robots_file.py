@@ -23,7 +23,7 @@ from typing import Any
 
 from pydantic import BaseModel, Field, ValidationError, field_validator, model_validator
 
-from swarmrt.bodies import BodySpec, parse_body
+from swarmrt.bodies import WORLD_BODY, BodySpec, parse_body
 from swarmrt.config import SECTION, WORLD_SECTIONS, ConfigError, read_toml
 from swarmrt.mocap.config import MocapConfig, mocap_error
 
@@ -41,15 +41,20 @@ class RobotEntry(BaseModel):
     def _known_body(cls, body: str) -> str:
         if body not in WORLD_SECTIONS:
             try:
-                parse_body(body)
+                spec = parse_body(body)
             except ValueError as error:
                 raise ValueError(f"{error}, or a simulated world kind: {', '.join(WORLD_SECTIONS)}") from None
+            if spec.kind == WORLD_BODY:  # `swarmrt robot --body world`; here it would count as a real robot
+                raise ValueError(f"body {body!r} is swarmrt robot's; a robots file names a simulated robot by its "
+                                 f"world kind: {', '.join(WORLD_SECTIONS)}")
         return body
 
     @model_validator(mode="after")
     def _key_for_real_only(self) -> "RobotEntry":
         if self.simulated and self.key_file is not None:
             raise ValueError(f"key_file is for a real robot; robot {self.id} is simulated ({self.body})")
+        if not self.simulated and self.key_file is None:  # here, not as its robot process's missing --body-key
+            raise ValueError(f"robot {self.id} is a real robot ({self.body}): give its key_file, the key of its agent")
         if self.key_file is not None and not self.key_file.is_file():  # here, not once its robot process has started
             raise ValueError(f"key_file {self.key_file}: no such file")
         return self
