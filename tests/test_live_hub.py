@@ -11,6 +11,7 @@ import time
 import pytest
 from live_harness import packet, running_hub, wait_for
 
+from swarmrt.bundled import SCRIPTS
 from swarmrt.drivers.live import wire
 from swarmrt.drivers.live.session import Keys, free_loopback_port, open_client
 
@@ -190,7 +191,26 @@ def test_a_launch_whose_hub_cannot_listen_ends_with_its_reason_instead_of_waitin
             launch.kill()
             launch.wait()
     assert launch.returncode == 2
-    assert "Address already in use" in error and "the hub could not start" in error and "Traceback" not in error
+    [line] = error.strip().splitlines()  # before any process started: none joined the program already there
+    assert line.startswith(f"swarmrt: error: --listen tcp/127.0.0.1:{port_in_use}: another program listens there "
+                           "(another hub or launch?): stop it, or give this launch a free port, e.g. --listen tcp/127.0.0.1:")
+
+
+def test_a_hub_that_loses_its_port_to_another_program_still_ends_the_launch_with_its_reason(port_in_use, monkeypatch, capfd):
+    # The port taken after the launch looked (endpoint_taken) and before its hub bound it.
+    from swarmrt.config import ConfigError, validate
+    from swarmrt.drivers.live import launcher
+    from swarmrt.drivers.live.session import endpoint_taken
+
+    assert endpoint_taken(f"tcp/127.0.0.1:{port_in_use}") and endpoint_taken(f"tls/127.0.0.1:{port_in_use}")
+    assert not endpoint_taken(f"tcp/127.0.0.1:{free_loopback_port()}") and not endpoint_taken(f"tcp/localhost:{port_in_use}")
+    monkeypatch.setattr(launcher, "endpoint_taken", lambda endpoint: False)
+    launch = launcher.Launch(SCRIPTS.path("random_walk"), validate({"run": {"robots": 2, "duration": 2.0}}),
+                             endpoint=f"tcp/127.0.0.1:{port_in_use}", status_to=None)
+    with pytest.raises(ConfigError, match=r"the hub could not start \(its error is above\)"):
+        launch.run()
+    assert "Address already in use" in capfd.readouterr().err
+    assert all(child.process.poll() is not None for child in launch.children) and [c.role for c in launch.children] == ["hub"]
 
 
 def test_a_stopping_hub_counts_as_left_behind_only_the_packets_it_held_longer_than_a_turn_of_its_loop():

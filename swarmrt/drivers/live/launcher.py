@@ -74,8 +74,8 @@ from swarmrt.drivers.live.observer import Observer
 from swarmrt.drivers.live.process import LAUNCHER_PID_ENV
 from swarmrt.drivers.live.remote import check_listen, id_ranges, mtls_files, remote_said, tls_args
 from swarmrt.drivers.live.security import is_loopback, launch_credentials, robot_of_user
-from swarmrt.drivers.live.session import (DEFAULT_ENDPOINT, DEFAULT_SWARM, HUB, Keys, Tls, free_loopback_port, open_client,
-                                          robot_id_of)
+from swarmrt.drivers.live.session import (DEFAULT_ENDPOINT, DEFAULT_SWARM, HUB, Keys, Tls, endpoint_taken, free_loopback_port,
+                                          open_client, robot_id_of)
 from swarmrt.drivers.live.robots_file import RobotsFile
 from swarmrt.drivers.live.world_process import WORLD
 from swarmrt.recorder import SCRIPT_ERROR, Packets, Recorder, Sink, run_summary
@@ -391,6 +391,10 @@ class Launch:
     def run(self) -> dict[str, Any]:
         started = time.monotonic()
         try:
+            # Else this launch's processes could join the hub already there before its own hub gives up on the port.
+            if endpoint_taken(self.endpoint):
+                raise ConfigError(f"--listen {self.endpoint}: another program listens there (another hub or launch?): stop it, "
+                                  f"or give this launch a free port, e.g. --listen tcp/127.0.0.1:{free_loopback_port()}")
             self._open_recording()
             if self.fork:
                 env = rerun_environment() | {LAUNCHER_PID_ENV: str(os.getpid())}
@@ -746,7 +750,7 @@ class Launch:
                 continue  # a process ends by itself at the end of the run
             if child.robot in self.real and starting:
                 raise LaunchError(f"robot {child.robot} ({self.real[child.robot]}) is not ready: its robot process exited "
-                                  f"with status {code} (see its error above: no telemetry from the robot?)")
+                                  f"with status {code} (its error is above)")
             if child.role == "hub" and code == 2 and starting:  # it refused its endpoint: bad input, as its error says
                 raise ConfigError("the hub could not start (its error is above)")
             if child.role != "robot" or starting:

@@ -7,6 +7,8 @@ network. The hub is a Zenoh router; every other process is a client of it.
 
 from __future__ import annotations
 
+import errno
+import ipaddress
 import json
 import os
 import re
@@ -235,6 +237,28 @@ def open_router(listen: list[str], connect: list[str]) -> zenoh.Session:
     TCP without a login, so it is for a lab network the lab trusts, not for a hub with --secure.
     """
     return zenoh.open(zenoh_config("router", listen=listen, connect=connect))
+
+
+def endpoint_taken(endpoint: str) -> bool:
+    """Whether another program listens on a tcp/ or tls/ endpoint of an IP address (binding it fails
+    with EADDRINUSE). False where it cannot tell: a host name, options after the port, an address
+    that is not this machine's (the hub's own error says so)."""
+    kind, _, address = endpoint.partition("/")
+    host, sep, port = address.rpartition(":")
+    host = host.removeprefix("[").removesuffix("]")
+    try:
+        family = socket.AF_INET6 if ipaddress.ip_address(host).version == 6 else socket.AF_INET
+    except ValueError:
+        return False
+    if kind not in ("tcp", "tls") or not sep or not port.isdigit():
+        return False
+    with socket.socket(family) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as a listener does: only a live socket is in the way
+        try:
+            probe.bind((host, int(port)))
+        except OSError as error:
+            return error.errno == errno.EADDRINUSE
+    return False
 
 
 def free_loopback_port() -> int:
