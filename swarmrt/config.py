@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import re
 import tomllib
+import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
@@ -100,6 +101,11 @@ class Circle(_Section):
     radius: float = Field(gt=0, description="m")
 
 
+# An obstacle is told apart by its `type`: an error then names the key of that type (a circle
+# without `radius` is "missing radius", not "type should be 'rect'", pydantic's first try).
+Obstacle = Annotated[Union[Rectangle, Circle], Field(discriminator="type")]  # noqa: UP007
+
+
 class _WorldSection(_Section):
     """What every world kind has: positioning, the speed clamp, the start layout and the arena."""
 
@@ -157,7 +163,7 @@ class PymunkWorldConfig(_WorldSection):
     """Rigid Khepera IV bodies in pymunk (`swarmrt.worlds.pymunk_world`)."""
 
     kind: Literal["pymunk"] = Field(description="the body model; each kind has its own section of keys")
-    obstacles: list[Rectangle | Circle] = Field([], description='static obstacles: {type = "rect", x, y, width, height, angle} or {type = "circle", x, y, radius}')
+    obstacles: list[Obstacle] = Field([], description='static obstacles: {type = "rect", x, y, width, height, angle} or {type = "circle", x, y, radius}')
     physics_hz: float = Field(100.0, gt=0, description="fixed physics step rate (Hz)")
 
 
@@ -283,11 +289,15 @@ def config_error(error: ValidationError, source: str, overridden: set[str] = fro
     # A world section's errors carry its kind after "world" (the union's tag): say it in words.
     kind = loc[1] if len(loc) > 1 and loc[0] == "world" and loc[1] in WORLD_SECTIONS else None
     key = _user_key(loc[:1] + loc[2:] if kind else loc)
-    if first["type"] == "union_tag_invalid":
-        key = f"{key}.kind"
+    tagged = first["type"] in ("union_tag_invalid", "union_tag_not_found")
+    if tagged:  # the union's tag key (`kind`, an obstacle's `type`) is the key at fault
+        key = f"{key}.{first['ctx']['discriminator'].strip(chr(39))}"
     origin = "--set" if any(key == o or key.startswith(f"{o}.") for o in overridden) else source
     if first["type"] == "extra_forbidden":
-        if kind is not None:
+        if len(loc) > 4 and loc[2] == "obstacles" and loc[4] in _OBSTACLE_TYPES:
+            keys = ", ".join(name for name in (Rectangle if loc[4] == "rect" else Circle).model_fields if name != "type")
+            return ConfigError(f'{origin}: `{key}` is not a key of a "{loc[4]}" obstacle (its keys: {keys})')
+        if kind is not None and len(loc) == 3:
             others = [other for other, section in WORLD_SECTIONS.items() if loc[2] in section.model_fields]
             has = f"; it is an option of world kind {', '.join(others)}" if others else ""
             return ConfigError(f'{origin}: `{key}` is not an option of world kind "{kind}"{has}')
@@ -295,7 +305,9 @@ def config_error(error: ValidationError, source: str, overridden: set[str] = fro
     if not key:  # a rule across sections: its message names the keys
         return ConfigError(f"{source}: {first['msg'].removeprefix('Value error, ')}")
     if first["type"] == "union_tag_invalid":
-        return ConfigError(f"{origin}: `{key}`: must be one of {', '.join(map(repr, WORLD_SECTIONS))}, got {first['input'].get('kind')!r}")
+        return ConfigError(f"{origin}: `{key}`: must be one of {first['ctx']['expected_tags']}, got {first['ctx']['tag']!r}")
+    if first["type"] == "union_tag_not_found":
+        return ConfigError(f"{origin}: `{key}`: missing; one of {', '.join(map(repr, _OBSTACLE_TYPES))}")
     return ConfigError(f"{origin}: `{key}`: {first['msg'].removeprefix('Value error, ')}")
 
 
@@ -305,8 +317,14 @@ _KEY = re.compile(r"[a-z_][a-z0-9_]*")
 _TYPE_NAMES = {"float", "int", "str", "bool", "none"}
 
 
+# An obstacle's errors carry its type after its index (the union's tag): `world.obstacles.0.radius`.
+_OBSTACLE_TYPES = tuple(typing.get_args(section.model_fields["type"].annotation)[0] for section in (Rectangle, Circle))
+
+
 def _user_key(loc: tuple[Any, ...]) -> str:
-    return ".".join(str(part) for part in loc if isinstance(part, int) or (_KEY.fullmatch(part) and part not in _TYPE_NAMES))
+    parts = [part for i, part in enumerate(loc)
+             if not (part in _OBSTACLE_TYPES and i and isinstance(loc[i - 1], int))]
+    return ".".join(str(part) for part in parts if isinstance(part, int) or (_KEY.fullmatch(part) and part not in _TYPE_NAMES))
 
 
 def run_values(config: Config) -> dict[str, Any]:
