@@ -182,7 +182,7 @@ def test_view_without_a_display_points_at_the_web_viewer(tmp_path: Path, monkeyp
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     monkeypatch.chdir(tmp_path)
-    Path("x.rrd").write_bytes(b"")
+    Path("x.rrd").write_bytes(b"RRF2")
     assert main(["view", "x.rrd"]) == 2
     line = one_line(capsys)
     assert line.startswith("swarmrt: error: x.rrd: no display for the native viewer")
@@ -234,3 +234,34 @@ def test_a_disconnected_sim_reports_lambda2_zero(tmp_path: Path, capsys: pytest.
     assert main(["sim", str(script), "--config", str(config), "--robots", "4", "--duration", "0.3"]) == 0
     out = capsys.readouterr().out
     assert "  lambda2_final              0\n" in out and "  lambda2_min                0\n" in out
+
+
+def test_view_refuses_what_is_not_a_recording_and_a_port_out_of_range(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                                     viewer_calls, capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.chdir(tmp_path)
+    Path("notes.rrd").write_text("not a recording\n")
+    assert main(["view", "notes.rrd", "--web-port", "9123"]) == 2
+    assert one_line(capsys).startswith("swarmrt: error: notes.rrd: not a Rerun recording")
+    Path("x.rrd").write_bytes(b"RRF2")
+    with pytest.raises(SystemExit) as stop:
+        main(["view", "x.rrd", "--web-port", "99999"])
+    assert stop.value.code == 2
+    assert one_line(capsys) == ("swarmrt view: error: argument --web-port: a TCP port is a number 1-65535, got 99999 "
+                                "(see swarmrt view --help)")
+    assert viewer_calls == []
+
+
+def test_view_on_a_taken_web_port_says_so_before_starting_rerun(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    import socket
+
+    started = []
+    monkeypatch.setattr("subprocess.Popen", lambda *a, **k: started.append(a))
+    Path(tmp_path / "x.rrd").write_bytes(b"RRF2")
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["view", str(tmp_path / "x.rrd"), "--web-port", str(port)]) == 2
+    assert one_line(capsys) == f"swarmrt: error: --web-port {port}: 127.0.0.1:{port} is not free (Address already in use); choose another port"
+    assert started == []

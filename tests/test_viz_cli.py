@@ -118,3 +118,37 @@ def test_view_web_port_prints_the_address_that_opens_the_recording_and_stops_its
         if process.poll() is None:
             process.kill()
             process.wait()
+
+
+
+def test_a_second_sigterm_while_the_viewer_stops_is_no_traceback(tmp_path, monkeypatch):
+    """`timeout` and a process group's kill send SIGTERM twice: the second lands while rerun is being stopped."""
+    import os
+    import signal
+    import time
+
+    from swarmrt.viz import processes
+
+    class Viewer:
+        pid = 0
+
+        def wait(self, timeout=None):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5)
+
+        def poll(self):
+            return None
+
+    stopped = []
+
+    def stop(process):
+        stopped.append(process)
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.2)
+
+    monkeypatch.setattr(processes.subprocess, "Popen", lambda *a, **k: Viewer())
+    monkeypatch.setattr(processes, "stop", stop)
+    (tmp_path / "r.rrd").write_bytes(b"RRF2")
+    previous = signal.getsignal(signal.SIGTERM)
+    assert processes.open_in_viewer(tmp_path / "r.rrd") == 143
+    assert len(stopped) == 1 and signal.getsignal(signal.SIGTERM) == previous

@@ -115,6 +115,10 @@ def cmd_view(args: argparse.Namespace) -> int:
     if not args.rrd.is_file():
         what = "not a file" if args.rrd.exists() else "no such recording file"
         raise ConfigError(f"{args.rrd}: {what}")
+    with args.rrd.open("rb") as file:
+        if not file.read(len(RRD_MAGIC)).startswith(RRD_MAGIC):
+            raise ConfigError(f"{args.rrd}: not a Rerun recording (an .rrd file starts with {RRD_MAGIC.decode()}); "
+                              "swarmrt sim --rrd FILE or --out DIR writes one")
     if args.web_port is None and not native_viewer_can_open():
         raise ConfigError(f"{args.rrd}: no display for the native viewer (DISPLAY and WAYLAND_DISPLAY are unset); "
                           f"serve it to a browser instead: swarmrt view {args.rrd} --web-port PORT")
@@ -126,10 +130,23 @@ def cmd_view(args: argparse.Namespace) -> int:
         raise ConfigError(f"{args.rrd}: the Rerun viewer did not start: {error}") from None
 
 
+RRD_MAGIC = b"RRF"  # every .rrd file Rerun writes opens with RRF and a format digit (RRF2 in 0.41)
+
+
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a TCP port is a number 1-65535, got {text!r}") from None
+    if not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"a TCP port is a number 1-65535, got {port}")
+    return port
+
+
 def add_commands(commands: argparse._SubParsersAction) -> None:
     """Register `swarmrt view FILE.rrd`."""
     view = commands.add_parser("view", help="open a saved recording (.rrd) in the Rerun viewer")
     view.add_argument("rrd", type=Path, help="the .rrd file (e.g. OUT/recording.rrd of `swarmrt sim --out OUT`)")
-    view.add_argument("--web-port", type=int, metavar="PORT", help="serve it to a browser on 127.0.0.1:PORT instead; prints the address that opens the recording "
+    view.add_argument("--web-port", type=_port, metavar="PORT", help="serve it to a browser on 127.0.0.1:PORT instead; prints the address that opens the recording "
                            "(http://127.0.0.1:PORT/?url=...); Ctrl-C or SIGTERM stops it")
     view.set_defaults(handler=cmd_view)

@@ -205,24 +205,41 @@ def open_in_viewer(rrd: str | Path, *, web_port: int | None = None) -> int:
     path = Path(rrd)
     if not path.is_file():
         raise ValueError(f"rrd: no such recording file: {path}")
+    if web_port is not None:
+        # Another server on the port would answer our readiness probe: the address printed would
+        # be that server's, and rerun would exit a moment later ("Address already in use").
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+                probe.bind((LOOPBACK, web_port))
+        except OSError as error:
+            raise ValueError(f"--web-port {web_port}: {LOOPBACK}:{web_port} is not free ({error.strerror}); "
+                             "choose another port") from None
     grpc_port = free_port()
     web = [] if web_port is None else ["--serve-web", "--web-viewer-port", str(web_port)]
     command = [rerun_executable(), "--bind", LOOPBACK, "--port", str(grpc_port), *web, str(path)]
+    environment = rerun_environment()
+    # Rerun's own INFO lines name other addresses (a `localhost` one among them): ours is the line to open.
+    environment.setdefault("RUST_LOG", "warn")
+    stopping = False
 
     def terminated(signum: int, frame: object) -> None:
-        raise _Terminated
+        nonlocal stopping
+        if not stopping:  # a second SIGTERM (`timeout`, a process group's) while stopping: already on it
+            stopping = True
+            raise _Terminated
 
     previous = signal.signal(signal.SIGTERM, terminated)
-    process = subprocess.Popen(command, env=rerun_environment(), stdin=subprocess.DEVNULL)
+    process = subprocess.Popen(command, env=environment, stdin=subprocess.DEVNULL)
     try:
         if web_port is not None:
             _wait_for_port(process, web_port)
             print(f"rerun web viewer: open http://{LOOPBACK}:{web_port}/?url={quote(grpc_url(grpc_port), safe='')}  "
-                  "(Ctrl-C stops it)", flush=True)
+                  f"(Ctrl-C or `kill {os.getpid()}` stops it)", flush=True)
         return process.wait()
     except _Terminated:
         return 128 + signal.SIGTERM
     finally:
+        stopping = True
         stop(process)
         signal.signal(signal.SIGTERM, previous)
 
