@@ -33,7 +33,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
                 sim.recorder.write(args.out, sim.summary())
         finally:
             sim.close()
-    print(f"swarmrt sim {args.script}: {summary['robots']} robots, {summary['sim_time']:.1f} s simulated")
+    robots = summary["robots"]
+    print(f"swarmrt sim {args.script}: {robots} robot{'' if robots == 1 else 's'}, {summary['sim_time']:.1f} s simulated")
     print_summary(summary)
     note = pose_note(sim.recorder, summary)
     if note:

@@ -46,6 +46,8 @@ def test_a_bad_set_is_still_a_set_and_good_options_still_apply(capsys: pytest.Ca
     assert one_line(capsys) == "swarmrt: error: --set: `run.robots`: Input should be greater than or equal to 1"
     assert main(["sim", GOSSIP, "--robots", "3", "--duration", "0.3", "--seed", "4"]) == 0
     assert "3 robots, 0.3 s simulated" in capsys.readouterr().out
+    assert main(["sim", GOSSIP, "--robots", "1", "--duration", "0.3"]) == 0
+    assert ": 1 robot, 0.3 s simulated" in capsys.readouterr().out
 
 
 def test_a_live_process_names_its_option_too() -> None:
