@@ -142,6 +142,36 @@ def test_an_interrupted_launch_tells_its_remote_robot_to_stop():
     assert not any("still up elsewhere" in line for line in err), "".join(err)
 
 
+def test_once_started_a_process_obeys_only_its_own_launchs_stop(capsys):
+    # Two launches on one hub (one joined the other's, before it could know): neither stops the other's processes.
+    from types import SimpleNamespace
+
+    from swarmrt.drivers.live.process import StopWhenTold
+
+    class _Session:
+        def declare_subscriber(self, key, callback):
+            self.key, self.deliver = key, callback
+            return SimpleNamespace(undeclare=lambda: None)
+
+    def said(told: dict) -> SimpleNamespace:
+        return SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: wire.encode_map(told)))
+
+    session, stop = _Session(), threading.Event()
+    told = StopWhenTold(session, Keys("two"), stop, "swarmrt robot 1")
+    assert session.key == Keys("two").stop
+    told.follow({"epoch": 0.0, "launch": "mine"})
+    session.deliver(said({"why": "the launch was interrupted", "launch": "another"}))
+    assert not stop.is_set()
+    session.deliver(said({"why": "the launch was interrupted", "launch": "mine"}))
+    assert stop.is_set()
+    assert capsys.readouterr().err == "swarmrt robot 1: stopping, the launch said so (the launch was interrupted)\n"
+    # Before its start it cannot tell its launch: any launch's stop ends its wait (and a process given --start obeys any).
+    session, stop = _Session(), threading.Event()
+    StopWhenTold(session, Keys("two"), stop, None)
+    session.deliver(said({"why": "the launch gave up", "launch": "another"}))
+    assert stop.is_set() and capsys.readouterr().err == ""
+
+
 def test_a_remote_robot_behind_a_lab_router_takes_the_launch_s_start_through_it():
     from swarmrt.drivers.live.session import open_router
 
@@ -205,6 +235,7 @@ def test_a_launch_that_gives_up_on_a_remote_robot_tells_it_to_stop_and_names_tho
         launch.run()
     assert wait_for(lambda: told, timeout=10)
     assert told[0]["why"].startswith("the launch gave up: remote robot 1 did not come within 1 s")
+    assert told[0]["launch"] == launch.launch_id
     assert ("swarmrt launch: still up elsewhere after being told to stop, waiting for a start that will not come: remote robot 2 "
             in said.getvalue())
 

@@ -244,6 +244,7 @@ class Launch:
         self._said_twice: set[int] = set()
         self.script = Path(script)
         self._script_sha256 = Script.load(self.script).sha256  # handed with the start: robots started by hand compare theirs
+        self.launch_id = uuid.uuid4().hex  # in the start and the stop: a process obeys only its own launch's stop
         self.config = config
         self.hub_link = hub_link or config.link
         self.endpoint = endpoint
@@ -537,7 +538,7 @@ class Launch:
             if self.epoch is not None:
                 query.reply(self.keys.start, wire.encode_map({"epoch": self.epoch, "duration": self.config.run.duration,
                                                               "config": run_values(self.config), "script": self._script_sha256,
-                                                              "now": time.time()}))
+                                                              "launch": self.launch_id, "now": time.time()}))
 
         # Entities live as long as the session (undeclared when it closes).
         session.liveliness().declare_subscriber(self.keys.of("alive"), on_alive, history=True)
@@ -657,7 +658,7 @@ class Launch:
         """After a Ctrl-C or a LaunchError: tell the swarm's processes to stop (`stop` key; the local
         ones are stopped by signal too), wait up to GRACE s for the remote robots' tokens to go, and
         name any still up, with what it does and how to stop it."""
-        session.put(self.keys.stop, wire.encode_map({"why": why}))
+        session.put(self.keys.stop, wire.encode_map({"why": why, "launch": self.launch_id}))
         self._wait_for_remote_end()
         alive = self._remote_alive()
         if not alive or self.status_to is None:

@@ -70,20 +70,38 @@ def wait_for_start(session: zenoh.Session, keys: Keys, stop: threading.Event, wh
     return None
 
 
-def stop_when_told(session: zenoh.Session, keys: Keys, stop: threading.Event, who: str | None) -> zenoh.Subscriber:
-    """Set `stop` when the launcher says the run ends early (`stop` key); `who`, if given (a process
-    started by hand, which no signal from the launcher reaches), says so on stderr with the launcher's reason."""
+class StopWhenTold:
+    """Sets `stop` when the launcher says the run ends early (`stop` key, {"why": text, "launch": id}).
 
-    def on_stop(sample: zenoh.Sample) -> None:
-        if who is not None and not stop.is_set():
-            try:
-                why = wire.decode_map(sample.payload.to_bytes()).get("why")
-            except wire.BadPayload:
-                why = None
-            print(f"{who}: stopping, the launch said so" + (f" ({why})" if isinstance(why, str) else ""), file=sys.stderr, flush=True)
-        stop.set()
+    Once this process has its start (`follow`), only its own launch's word counts: the start and
+    the stop carry the launch's id, and a stop of another launch that reached this hub is ignored.
+    `who`, if given (a process started by hand, which no signal of the launcher reaches), says on
+    stderr that it stops, with the launcher's reason."""
 
-    return session.declare_subscriber(keys.stop, on_stop)
+    def __init__(self, session: zenoh.Session, keys: Keys, stop: threading.Event, who: str | None) -> None:
+        self._stop, self._who = stop, who
+        self._launch: Any = None
+        self._subscriber = session.declare_subscriber(keys.stop, self._on_stop)
+
+    def follow(self, start: dict) -> None:
+        """From now on obey only the launch that gave `start`."""
+        self._launch = start.get("launch")
+
+    def undeclare(self) -> None:
+        self._subscriber.undeclare()
+
+    def _on_stop(self, sample: zenoh.Sample) -> None:
+        try:
+            told = wire.decode_map(sample.payload.to_bytes())
+        except wire.BadPayload:
+            told = {}
+        if self._launch is not None and told.get("launch") != self._launch:
+            return
+        if self._who is not None and not self._stop.is_set():
+            why = told.get("why")
+            print(f"{self._who}: stopping, the launch said so" + (f" ({why})" if isinstance(why, str) else ""),
+                  file=sys.stderr, flush=True)
+        self._stop.set()
 
 
 def check_same_run(start: dict, who: str, config: Config, script: str | None = None) -> None:

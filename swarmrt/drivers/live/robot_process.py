@@ -44,7 +44,7 @@ from swarmrt.config import Config
 from swarmrt.drivers.clocks import RobotClocks
 from swarmrt.drivers.collector import fewer_collections
 from swarmrt.drivers.live import wire
-from swarmrt.drivers.live.process import check_same_run, said_as, sleep_until, stop_when_told, wait_for_start
+from swarmrt.drivers.live.process import check_same_run, said_as, sleep_until, StopWhenTold, wait_for_start
 from swarmrt.drivers.live.security import check_login
 from swarmrt.drivers.live.session import HUB, Keys, Tls, open_client
 from swarmrt.recorder import SCRIPT_ERROR, Sink
@@ -179,7 +179,7 @@ class RobotProcess:
         assert self.body is not None
         if self._local_body is None:
             self.body.start(BODY_START_TIMEOUT)  # a local body has started already (run)
-        told = stop_when_told(session, self.keys, stop, said_as(f"swarmrt robot {self.id}"))
+        told = StopWhenTold(session, self.keys, stop, said_as(f"swarmrt robot {self.id}"))
         rx = session.declare_subscriber(self.keys.of("rx", self.id), lambda s: self._rx.append(s.payload.to_bytes()))
         tx = session.declare_publisher(self.keys.of("tx", self.id))
         log = session.declare_publisher(self.keys.of("log", self.id))
@@ -187,6 +187,7 @@ class RobotProcess:
         token = session.liveliness().declare_token(self.keys.of("alive", self.id))
         start = start or wait_for_start(session, self.keys, stop, who=said_as(f"swarmrt robot {self.id}"))
         if start is not None:
+            told.follow(start)
             check_same_run(start, f"robot {self.id}", self.config, self.runtime.script.sha256 or None)
         if start is not None:
             with fewer_collections():

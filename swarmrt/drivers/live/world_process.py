@@ -26,7 +26,7 @@ import zenoh
 
 from swarmrt.config import Config
 from swarmrt.drivers.live import wire
-from swarmrt.drivers.live.process import check_same_run, said_as, sleep_until, stop_when_told, wait_for_start
+from swarmrt.drivers.live.process import check_same_run, said_as, sleep_until, StopWhenTold, wait_for_start
 from swarmrt.drivers.live.robot_process import REPORT_PERIOD
 from swarmrt.drivers.live.security import check_login
 from swarmrt.drivers.live.session import Keys, Tls, open_client, robot_id_of
@@ -84,7 +84,7 @@ class WorldProcess:
     def run(self, stop: threading.Event, start: dict[str, Any] | None = None) -> dict[str, Any]:
         """Run until `stop` or the end of the run's duration; returns the final counters."""
         with open_client(self._hub, self._credentials, self._tls, stop, who=said_as("swarmrt world")) as session:
-            told = stop_when_told(session, self.keys, stop, said_as("swarmrt world"))
+            told = StopWhenTold(session, self.keys, stop, said_as("swarmrt world"))
             commands = session.declare_subscriber(self.keys.of("cmd"), self._on_command)
             token = session.liveliness().declare_token(self.keys.of("alive", WORLD))
             log = session.declare_publisher(self.keys.of("log", WORLD))
@@ -92,6 +92,7 @@ class WorldProcess:
             if start is None:
                 start = self._announce_until_start(session, stop)
             if start is not None:
+                told.follow(start)
                 check_same_run(start, "the world", self.config)
                 self._tick(session, log, start, stop)
             status = dict(self.counters)
