@@ -155,6 +155,8 @@ def test_a_mixed_swarm_runs_connectivity_with_tracked_poses(tmp_path, key_file, 
     assert summary["live_body_faults"] == [2]
     # The real robots' link counters, summed over the three of them.
     assert summary["live_link"]["link_telemetry_received"] > 0 and summary["live_link"]["link_sessions"] >= 3
+    # While lost, connectivity.py stops its robot's wheels: no world-frame velocity without a pose (the bridge would count it).
+    assert summary["live_link"]["link_velocity_without_pose"] == 0
     # The stream stopped: reported, every real robot lost, standing still until it resumed, tracked again after.
     assert any(robot is None and text == "the motion-capture stream stopped" and stream_stop < t < stream_resume
                for t, robot, text in events), events

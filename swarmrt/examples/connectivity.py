@@ -168,8 +168,9 @@ def step(robot):
     if robot.pose is None:
         if not settings.get("had_pose"):
             raise RuntimeError("connectivity.py needs positioning (world.positioning = true)")
-        # Motion capture lost this robot: hold still until it is tracked again (no pose, no world frame).
-        robot.set_velocity(0.0, 0.0)
+        # Motion capture lost this robot: hold still until it is tracked again (without a pose there
+        # is no world frame, so stop its wheels).
+        robot.set_wheels(0.0, 0.0)
         robot.log("without_pose", 1)
         return
     settings["had_pose"] = True
