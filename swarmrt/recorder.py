@@ -113,6 +113,7 @@ class Recorder:
         self.events: list[tuple[float, int | None, str]] = []
         self.sinks: list[Sink] = list(sinks or [])
         self._events_to = events_to
+        self._printed: dict[str, str] = {}  # a multi-line event's text (a traceback) -> who it was printed for first
 
     def metrics(self, time: float, robot: int | None, values: Mapping[str, Any]) -> None:
         self.rows.extend(zip(repeat(time), repeat(robot), values, values.values()))  # the rows built at C level
@@ -125,11 +126,15 @@ class Recorder:
 
     def event(self, time: float, robot: int | None, text: str, printed: bool = False) -> None:
         """Something a person should read (a script error, a robot joining); printed once as it happens
-        (`printed`: it was, by the process it happened in)."""
+        (`printed`: it was, by the process it happened in). A multi-line text printed before (the same
+        traceback in every robot of a swarm) is printed as its first line and whose it is; events keep it whole."""
         self.events.append((time, robot, text))
         if self._events_to is not None and not printed:
             who = "swarm" if robot is None else f"robot {robot}"
-            print(f"[t={time:.2f} s] {who}: {text}", file=self._events_to, flush=True)
+            first_line, multiline, _ = text.partition("\n")
+            earlier = self._printed.setdefault(text, who) if multiline else who
+            said = text if earlier == who else f"{first_line} the same as {earlier}'s above"
+            print(f"[t={time:.2f} s] {who}: {said}", file=self._events_to, flush=True)
         for sink in self.sinks:
             sink.event(time, robot, text)
 

@@ -33,7 +33,7 @@ def test_every_world_kind_has_its_config_section():
         (["world.obstacles=[]"], '--set: `world.obstacles` is not an option of world kind "kinematic"; it is an option of world kind pymunk'),
         (["world.physics_hz=400"], '`world.physics_hz` is not an option of world kind "kinematic"'),
         (["world.kind=pymunk", "world.bogus=1"], "unknown key `world.bogus`|`world.bogus` is not an option"),
-        (["world.kind=mujoco"], "`world.kind`: must be one of 'kinematic', 'pymunk', got 'mujoco'"),
+        (["world.kind=mujoco"], f"`world.kind`: must be one of {', '.join(map(repr, WORLD_SECTIONS))}, got 'mujoco'"),
         (["world.positions=[[0, 0, 0]]"], '`world.positions`: positions are used only with layout = "explicit"'),
     ],
 )

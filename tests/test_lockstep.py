@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import math
 import textwrap
 from pathlib import Path
@@ -158,6 +159,26 @@ def test_a_crashing_script_stops_its_robot_and_the_swarm_goes_on(tmp_path: Path)
     assert np.allclose(poses[[0, 1, 3], 0] - np.array([0.0, 0.9, 2.7]), 0.1 * 2.9)
     alive_steps = sum(1 for _t, robot, name, _v in recorder.rows if name == "alive" and robot == 3)
     assert alive_steps == sim.steps_total
+
+
+def test_the_same_script_error_in_many_robots_is_printed_in_full_once(tmp_path: Path) -> None:
+    script = make_script(
+        tmp_path,
+        """
+        def step(robot):
+            if robot.step_count == 2:
+                raise RuntimeError("needs positioning" if robot.id < 3 else f"robot {robot.id} is odd")
+        """,
+    )
+    said = io.StringIO()
+    recorder = Recorder(events_to=said)
+    LockstepSim(script, validate(line_config(4)), recorder).run(progress=False)
+    lines = said.getvalue().splitlines()
+    assert sum("Traceback" in line for line in lines) == 2  # robot 0's error, and robot 3's other one
+    assert "[t=0.20 s] robot 1: script error, robot stopped: the same as robot 0's above" in lines
+    assert "[t=0.20 s] robot 2: script error, robot stopped: the same as robot 0's above" in lines
+    assert any("RuntimeError: robot 3 is odd" in line for line in lines)
+    assert all(text.count("\n") > 1 for _t, _robot, text in recorder.events)  # the events keep every traceback whole
 
 
 HOOK_COUNTER = """
