@@ -168,3 +168,53 @@ def test_a_scheduler_that_does_not_answer_is_one_line_naming_it_and_creates_no_d
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"swarmrt: error: --scheduler {address}: {reason}") and len(err.splitlines()) == 1
     assert not out.exists()
+
+
+# Every run kills the worker process that runs it (never the test process).
+ALWAYS_KILLS = """
+import os, signal
+
+def init(robot):
+    if os.getpid() != robot.params["test_pid"]:
+        os.kill(os.getpid(), signal.SIGKILL)
+
+def step(robot):
+    pass
+"""
+
+
+def write_always_killing_spec(folder: Path) -> str:
+    (folder / "killer.py").write_text(ALWAYS_KILLS)
+    spec = SPEC.format(pid=os.getpid(), marker="unused").replace("seeds = [1, 2]", "seeds = [1]").replace("N = [3, 4]", "N = [3]")
+    (folder / "spec.toml").write_text(spec.replace("duration = 1.5", "duration = 0.5"))
+    return str(folder / "spec.toml")
+
+
+def test_local_workers_that_keep_dying_stop_the_sweep_in_one_line_keeping_the_directory(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "out"
+    assert main(["sweep", write_always_killing_spec(tmp_path), "--out", str(out), "--workers", "1"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == (
+        "swarmrt sweep spec: error: a local worker process died while running (killed by a signal, out of memory, a crash "
+        "in C, or a script that ends its process, e.g. with os._exit), 4 times: the runs under way were run again on a "
+        f"fresh pool 3 times; 0 of 1 runs are in {out / 'runs.csv'}, and the same command resumes the others")
+    assert "Traceback" not in "\n".join(err)
+    assert (out / "table.md").exists() and (out / "spec.json").exists()
+
+
+def test_dask_workers_that_keep_dying_stop_the_sweep_in_one_line_naming_the_run(
+        cluster: LocalCluster, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "out"
+    allowed, cluster.scheduler.allowed_failures = cluster.scheduler.allowed_failures, 0  # one death, not four
+    try:
+        assert main(["sweep", write_always_killing_spec(tmp_path), "--out", str(out), "--scheduler", cluster.scheduler_address]) == 1
+    finally:
+        cluster.scheduler.allowed_failures = allowed
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == (
+        "swarmrt sweep spec: error: Dask stopped the sweep: the worker that ran the run of combination 000, seed 1 "
+        "died while running it (killed by a signal, out of memory, a crash in C, or a script that ends its process, e.g. "
+        "with os._exit; distributed.scheduler.allowed-failures = 0); the workers' logs say why; "
+        f"0 of 1 runs are in {out / 'runs.csv'}, and the same command resumes the others")
+    assert "Traceback" not in "\n".join(err)

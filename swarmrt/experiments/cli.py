@@ -30,7 +30,7 @@ docs/experiments.md.
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from swarmrt.bundled import SWEEP_SPECS
-    from swarmrt.experiments.executors import DaskExecutor, LocalExecutor
+    from swarmrt.experiments.executors import DaskExecutor, LocalExecutor, WorkersDied
     from swarmrt.experiments.report import summarize, write_figures, write_table
     from swarmrt.experiments.specs import load_spec
     from swarmrt.experiments.sweep import run_sweep
@@ -55,7 +55,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         return 2
     spec = load_spec(args.spec)
     executor = LocalExecutor(args.workers) if args.scheduler is None else DaskExecutor(args.scheduler)
-    outcome = run_sweep(spec, args.out, executor)
+    try:
+        outcome = run_sweep(spec, args.out, executor)
+    except WorkersDied as error:
+        write_table(spec, args.out, summarize(spec, args.out))  # the finished runs, without figures, as after Ctrl-C
+        print(f"swarmrt sweep {spec.name}: error: {error}", file=sys.stderr)
+        return 1
     stats = summarize(spec, args.out)
     finished = outcome.skipped + outcome.completed
     if outcome.interrupted:

@@ -21,6 +21,14 @@ from swarmrt.config import ConfigError
 from swarmrt.experiments.runner import RunJob, RunResult, execute
 
 
+class WorkersDied(Exception):
+    """The sweep stopped because worker processes kept dying under its runs (the message says how often and why
+    that may be); the runs finished before are in runs.csv and a re-run resumes."""
+
+
+_DEATH_CAUSES = "killed by a signal, out of memory, a crash in C, or a script that ends its process, e.g. with os._exit"
+
+
 class Session(Protocol):
     def results(self) -> Iterator[RunResult]: ...
 
@@ -61,6 +69,7 @@ class _LocalSession:
         self.make_pool = make_pool
         self.stop = stop
         self.restarts = restarts
+        self.tries = restarts + 1
         self.pool = make_pool()
         self.futures = {self.pool.submit(_execute_unless_stopped, job): job for job in jobs}
 
@@ -73,7 +82,9 @@ class _LocalSession:
                     yield result
             except BrokenProcessPool:
                 if self.restarts == 0:
-                    raise
+                    raise WorkersDied(
+                        f"a local worker process died while running ({_DEATH_CAUSES}), {self.tries} times: the runs under "
+                        f"way were run again on a fresh pool {self.tries - 1} times") from None
                 self.restarts -= 1
                 self.pool.shutdown(wait=True, cancel_futures=True)
                 self.pool = self.make_pool()
@@ -120,17 +131,26 @@ class LocalExecutor:
 
 
 class _DaskSession:
-    def __init__(self, client: Any, futures: list[Any]) -> None:
+    def __init__(self, client: Any, futures: list[Any], jobs: list[RunJob]) -> None:
         from distributed import as_completed as dask_completed
 
         self.client = client
+        self.runs = {future.key: f"{job.combination:03d}, seed {job.seed}" for future, job in zip(futures, jobs)}
         self.pending = set(futures)
         self._completed = dask_completed(futures, loop=client.loop)
 
     def results(self) -> Iterator[RunResult]:
+        from distributed.scheduler import KilledWorker
+
         for future in self._completed:
             self.pending.discard(future)
-            result = future.result()  # a run's own error is raised here, as with local workers
+            try:
+                result = future.result()  # a run's own error is raised here, as with local workers
+            except KilledWorker as error:
+                tries = getattr(error, "allowed_failures", 3) + 1
+                raise WorkersDied(f"Dask stopped the sweep: {'the worker' if tries == 1 else f'each of the {tries} workers'} that ran "
+                                  f"the run of combination {self.runs[future.key]} died while running it ({_DEATH_CAUSES}; "
+                                  f"distributed.scheduler.allowed-failures = {tries - 1}); the workers' logs say why") from None
             future.release()
             yield result
 
@@ -187,7 +207,7 @@ class DaskExecutor:
             # A key of its own per submission: an earlier sweep's run of the same (combination, seed) is another task.
             futures = [client.submit(execute, job, key=f"swarmrt-run-{job.combination}-{job.seed}-{os.urandom(4).hex()}")
                        for job in jobs]
-            session = _DaskSession(client, futures)
+            session = _DaskSession(client, futures, jobs)
             try:
                 yield session
             finally:

@@ -19,7 +19,7 @@ from typing import TextIO
 
 from tqdm import tqdm
 
-from swarmrt.experiments.executors import Executor, LocalExecutor
+from swarmrt.experiments.executors import Executor, LocalExecutor, WorkersDied
 from swarmrt.experiments.runner import RobotMetricsSeen, check_swarm_measures, plan_runs
 from swarmrt.experiments.spec import SweepSpec
 from swarmrt.experiments.store import RunStore
@@ -62,6 +62,7 @@ def run_sweep(spec: SweepSpec, out: Path, executor: Executor | None = None, prog
     A swarm measure whose metric the runs do not record is a ConfigError before `out` or `executor` is
     touched; once the runs are over (all, or those finished by Ctrl-C), a warning per `of = "robots"` measure
     whose metric no robot of any of them logged (a metric logged only on some event may be missing from a few runs).
+    Worker processes that keep dying under a run stop the sweep with WorkersDied (the finished runs are kept).
     Progress and warnings go to `progress_to` (default stderr): a bar on a terminal, a line every 30 s elsewhere."""
     executor = executor or LocalExecutor()
     progress_to = progress_to or sys.stderr  # the stream of the call, not of the import
@@ -71,6 +72,7 @@ def run_sweep(spec: SweepSpec, out: Path, executor: Executor | None = None, prog
     jobs = plan_runs(spec, skip=done)
     completed = 0
     interrupted = False
+    died: WorkersDied | None = None
     if not jobs:
         return SweepOutcome(spec.runs, len(done), 0, False)
     # Before the session: a measure of a swarm metric these runs do not record writes nothing and submits no task.
@@ -94,6 +96,8 @@ def run_sweep(spec: SweepSpec, out: Path, executor: Executor | None = None, prog
                         seen.add(result)
                         completed += 1
                         bar.update()
+                except WorkersDied as error:  # the runs finished before it are kept
+                    died = error
                 except KeyboardInterrupt:
                     interrupted = True
                     for result in session.drain():
@@ -103,6 +107,9 @@ def run_sweep(spec: SweepSpec, out: Path, executor: Executor | None = None, prog
                         bar.update()
         finally:
             store.close()
+    if died is not None:
+        raise WorkersDied(f"{died}; {len(done) + completed} of {spec.runs} runs are in {store.csv_path}, "
+                          "and the same command resumes the others")
     # Once the runs are over, not after the first: a script may log a metric only on some event, in some runs.
     warnings = seen.warnings({name for names in recorded.values() for name in names}, interrupted)
     for warning in warnings:
