@@ -208,3 +208,15 @@ def test_runs_whose_script_raised_are_marked_in_the_table(tmp_path: Path, capsys
     assert [row[2:5] for row in rows] == [["1", "1", "0"], ["1", "1", f"**{errors['true']}**"]]  # finite: a count
     assert "**Script errors** in 1 of 2 combinations (params.fail = true)" in (out / "table.md").read_text()
     assert f"marked in {out / 'table.md'}" in capsys.readouterr().err
+
+
+def test_a_wholly_different_spec_is_refused_naming_a_few_differences_and_counting_the_rest(
+        finished: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = copy_of(finished, tmp_path)
+    other = SPEC.replace("epsilon = [0.1, 0.3]", '"link.loss" = [0.0, 0.2]').replace("robots = 3", "robots = 4\nrate = 5.0")
+    other = other.replace("duration = 1.0", "duration = 2.0").replace('stats = ["mean", "finite"]', 'stats = ["max"]')
+    other += '\n[params]\na = 1\nb = 2\nc = 3\n'
+    assert main(["sweep", write_sweep(tmp_path / "other", other), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.count("here)") == 6
+    assert f"; and 3 more keys (those runs' spec is {out / 'spec.json'}). Restore what differs" in err

@@ -61,7 +61,8 @@ class RunStore:
             if differences and held:
                 raise ConfigError(
                     f"{self.identity_path}: {self.out} holds {held} finished run{'' if held == 1 else 's'} of another spec: "
-                    f"{'; '.join(differences)}. Restore what differs to resume them, or use a new --out (or delete {self.out})")
+                    f"{_listed(differences, self.identity_path)}. Restore what differs to resume them, or use a new --out "
+                    f"(or delete {self.out})")
         elif self.csv_path.exists():
             raise ConfigError(f"{self.csv_path} exists but {self.identity_path} does not: not a sweep directory of this spec")
 
@@ -138,6 +139,17 @@ def _differences(stored: dict[str, Any], current: dict[str, Any], script: str) -
         elif was != now:
             found.append(f"`{spelled}` ({_shown(was)} there, {_shown(now)} here)")
     return found
+
+
+_SHOWN_DIFFERENCES = 6  # more are another experiment: the message names these and counts the rest
+
+
+def _listed(differences: list[str], identity_path: Path) -> str:
+    """The differences, the first few of them when there are many (a wholly different spec differs in dozens of keys)."""
+    if len(differences) <= _SHOWN_DIFFERENCES + 1:
+        return "; ".join(differences)
+    rest = len(differences) - _SHOWN_DIFFERENCES
+    return "; ".join(differences[:_SHOWN_DIFFERENCES]) + f"; and {rest} more keys (those runs' spec is {identity_path})"
 
 
 def _shown(value: Any) -> str:
