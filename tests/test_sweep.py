@@ -196,6 +196,14 @@ def test_bad_spec_is_one_line_naming_file_and_key_with_exit_2(
     assert not (tmp_path / "out").exists()
 
 
+def test_an_exclusion_of_a_value_a_cut_grid_no_longer_has_says_to_remove_it(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    spec = write_spec(tmp_path, TINY_SPEC.replace('"delay.max" = [0.0, 0.2]', '"delay.max" = [0.2]'))  # one seed's trial run
+    assert main(["sweep", spec, "--out", str(tmp_path / "out")]) == 2
+    assert capsys.readouterr().err.strip().endswith(
+        "`sweep.exclude[1].delay.max`: 0.0 is not a value of `grid.delay.max` (0.2); an entry for a value the grid does "
+        "not have excludes nothing: remove it (or correct the value)")
+
+
 def test_unknown_spec_name_lists_the_built_ins(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["sweep", "paper-dealy", "--out", "unused"]) == 2
     err = capsys.readouterr().err

@@ -242,7 +242,8 @@ def _parse_exclude(exclude: Any, axes: dict[str, list[Any]], source: str) -> tup
                 raise ConfigError(f"{source}: `sweep.exclude[{number}].{axis}`: not an axis of [grid]")
             if not any(value == candidate for candidate in axes[axis]):
                 raise ConfigError(f"{source}: `sweep.exclude[{number}].{axis}`: {cell(value)} is not a value of "
-                                  f"`grid.{axis}` ({', '.join(map(cell, axes[axis]))})")
+                                  f"`grid.{axis}` ({', '.join(map(cell, axes[axis]))}); an entry for a value the grid does "
+                                  "not have excludes nothing: remove it (or correct the value)")
     return rules
 
 
