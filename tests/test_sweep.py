@@ -5,6 +5,8 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -202,6 +204,12 @@ def test_an_exclusion_of_a_value_a_cut_grid_no_longer_has_says_to_remove_it(tmp_
     assert capsys.readouterr().err.strip().endswith(
         "`sweep.exclude[1].delay.max`: 0.0 is not a value of `grid.delay.max` (0.2); an entry for a value the grid does "
         "not have excludes nothing: remove it (or correct the value)")
+
+
+def test_the_list_piped_into_head_ends_without_a_traceback() -> None:
+    swarmrt = Path(sys.executable).with_name("swarmrt")  # head leaves after the first line: the next print meets a closed pipe
+    done = subprocess.run(f"{swarmrt} sweep --list | head -1", shell=True, capture_output=True, text=True, timeout=60)
+    assert done.stdout.startswith("ablation-delay ") and done.stderr == ""
 
 
 def test_unknown_spec_name_lists_the_built_ins(capsys: pytest.CaptureFixture[str]) -> None:
