@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -129,13 +130,18 @@ def run_handler(handler: Callable[[argparse.Namespace], int], args: argparse.Nam
     # `kill -INT` would be lost and a launch would run on to its end. Ctrl-C means stop, always.
     signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        return handler(args)
+        code = handler(args)
+        sys.stdout.flush()  # here, where a reader that went away (`| head`) is caught, not at exit
+        return code
     except (ConfigError, ScriptError) as error:
         print(f"swarmrt: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("swarmrt: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `swarmrt sweep --list | head -1`: the reader has what it wanted
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # nor a second error at exit's flush
+        return 128 + signal.SIGPIPE  # as a program the signal ended (`set -o pipefail` sees it)
 
 
 def stop_on_signals() -> threading.Event:

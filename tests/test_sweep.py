@@ -208,8 +208,10 @@ def test_an_exclusion_of_a_value_a_cut_grid_no_longer_has_says_to_remove_it(tmp_
 
 def test_the_list_piped_into_head_ends_without_a_traceback() -> None:
     swarmrt = Path(sys.executable).with_name("swarmrt")  # head leaves after the first line: the next print meets a closed pipe
-    done = subprocess.run(f"{swarmrt} sweep --list | head -1", shell=True, capture_output=True, text=True, timeout=60)
+    done = subprocess.run(f"set -o pipefail; {swarmrt} sweep --list | head -1", shell=True, executable="/bin/bash",
+                          capture_output=True, text=True, timeout=60)
     assert done.stdout.startswith("ablation-delay ") and done.stderr == ""
+    assert done.returncode == 141  # 128 + SIGPIPE, as a program the signal ended (cli_common.run_handler)
 
 
 def test_unknown_spec_name_lists_the_built_ins(capsys: pytest.CaptureFixture[str]) -> None:

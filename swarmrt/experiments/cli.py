@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -36,20 +35,16 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from swarmrt.experiments.specs import load_spec
     from swarmrt.experiments.sweep import run_sweep
 
-    if args.list or args.show is not None:
-        try:
-            if args.list:
-                names = SWEEP_SPECS.names()
-                width = max(map(len, names), default=0)
-                for name in names:
-                    spec = load_spec(name)
-                    sizes = (f"{_count(len(spec.combinations()), 'combination')} x {_count(len(spec.seeds), 'seed')} = "
-                             f"{_count(spec.runs, 'run')}")
-                    print(f"{name:<{width}}  {sizes}: {spec.description}", flush=True)
-            else:
-                print(SWEEP_SPECS.path(args.show).read_text().strip(), flush=True)
-        except BrokenPipeError:  # `swarmrt sweep --list | head -1`: the reader has what it wanted
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # nor a second error at exit's flush
+    if args.list:
+        names = SWEEP_SPECS.names()
+        width = max(map(len, names), default=0)
+        for name in names:
+            spec = load_spec(name)
+            sizes = f"{_count(len(spec.combinations()), 'combination')} x {_count(len(spec.seeds), 'seed')} = {_count(spec.runs, 'run')}"
+            print(f"{name:<{width}}  {sizes}: {spec.description}", flush=True)  # a line at a time, as it is read
+        return 0
+    if args.show is not None:
+        print(SWEEP_SPECS.path(args.show).read_text().strip())
         return 0
     if args.spec is None or args.out is None:
         print("swarmrt: error: sweep needs SPEC and --out DIR (or --list / --show NAME)", file=sys.stderr)
