@@ -206,6 +206,27 @@ def test_an_exclusion_of_a_value_a_cut_grid_no_longer_has_says_to_remove_it(tmp_
         "not have excludes nothing: remove it (or correct the value)")
 
 
+def test_ctrl_c_while_the_figures_are_drawn_says_the_runs_are_kept_and_the_same_command_draws_them(
+        tiny_sweep: tuple[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    import shutil
+
+    from swarmrt.experiments import report
+
+    spec, finished = tiny_sweep
+    out = tmp_path / "out"
+    shutil.copytree(finished, out)  # every run done: the command only writes the table and figures
+
+    def interrupted(*_args: object) -> list:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(report, "write_figures", interrupted)  # the command imports it when it runs
+    capsys.readouterr()
+    assert main(["sweep", spec, "--out", str(out)]) == 130
+    [said] = capsys.readouterr().err.strip().splitlines()
+    assert said.startswith("swarmrt sweep ") and said.endswith(
+        f": interrupted while writing the table and figures; all 4 runs are in {out / 'runs.csv'}, and the same command writes them")
+
+
 def test_the_list_piped_into_head_ends_without_a_traceback() -> None:
     swarmrt = Path(sys.executable).with_name("swarmrt")  # head leaves after the first line: the next print meets a closed pipe
     done = subprocess.run(f"set -o pipefail; {swarmrt} sweep --list | head -1", shell=True, executable="/bin/bash",

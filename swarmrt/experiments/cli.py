@@ -68,8 +68,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         print(f"swarmrt sweep {spec.name}: interrupted, {finished} of {outcome.total} runs in {args.out / 'runs.csv'}; "
               f"the same command resumes", file=sys.stderr)
         return 130
-    figures = write_figures(spec, args.out, stats)  # before the table, which links the figures that exist
-    table = write_table(spec, args.out, stats)
+    try:
+        figures = write_figures(spec, args.out, stats)  # before the table, which links the figures that exist
+        table = write_table(spec, args.out, stats)
+    except KeyboardInterrupt:
+        print(f"swarmrt sweep {spec.name}: interrupted while writing the table and figures; all {finished} runs are in "
+              f"{args.out / 'runs.csv'}, and the same command writes them", file=sys.stderr)
+        return 130
     print(f"swarmrt sweep {spec.name}: {outcome.completed} runs done, {outcome.skipped} already in {args.out / 'runs.csv'}")
     print(f"  wrote {table} and {len(figures)} figures in {args.out / 'figures'}")
     errors = sum(entry.script_errors for entry in stats)
