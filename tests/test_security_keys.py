@@ -108,3 +108,33 @@ def test_rotate_renews_only_the_named_roles(keys, capsys):
     assert main(["keys", "rotate", str(keys.root), "mallory"]) == 2
     assert main(["keys", "rotate", str(keys.root), "robot0", "--san", "hub2.example"]) == 2
     assert "unknown role" in capsys.readouterr().err
+
+
+def test_init_refuses_a_bad_name_or_a_file_before_writing_anything(tmp_path, capsys):
+    assert main(["keys", "init", str(tmp_path / "keys"), "--robots", "1", "--san", "hub_lab"]) == 2
+    assert "'hub_lab' is neither an IP address nor a host name" in capsys.readouterr().err
+    assert not (tmp_path / "keys").exists()  # so the corrected command runs without --force
+    (tmp_path / "file").touch()
+    assert main(["keys", "init", str(tmp_path / "file"), "--robots", "1"]) == 2  # not a traceback
+    assert "is a file, not a directory" in capsys.readouterr().err
+
+
+def test_rotate_with_the_ca_key_offline_says_to_put_it_back_and_changes_nothing(keys, capsys):
+    before = files(keys)
+    (keys.ca / "ca.key").rename(keys.root.parent / "ca.key.offline")  # kept offline, as docs/security.md says
+    assert main(["keys", "rotate", str(keys.root), "robot1"]) == 2
+    err = capsys.readouterr().err
+    assert "ca.key is missing" in err and "put back" in err and "keys init" not in err  # init would refuse, or --force wipe the lab
+    (keys.root.parent / "ca.key.offline").rename(keys.ca / "ca.key")
+    assert files(keys) == before
+    assert main(["keys", "rotate", str(keys.root.parent / "nowhere"), "robot1"]) == 2
+    assert "is not a key directory" in capsys.readouterr().err
+
+
+def test_rotate_with_a_bad_san_or_days_renews_no_role(keys, capsys):
+    before = files(keys)
+    assert main(["keys", "rotate", str(keys.root), "robot1", "hub", "--san", "hub_lab"]) == 2
+    assert "'hub_lab' is neither" in capsys.readouterr().err
+    assert main(["keys", "rotate", str(keys.root), "robot1", "--days", "0"]) == 2  # a certificate expired when made
+    assert "--days must be at least 1" in capsys.readouterr().err
+    assert files(keys) == before  # robot1's auth.txt still matches users.txt

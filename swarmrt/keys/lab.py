@@ -93,10 +93,18 @@ def _write_users(lab: LabDir, users: dict[str, str]) -> None:
 
 
 def _load_ca(lab: LabDir) -> pki.Issued:
+    if not lab.users.is_file():
+        raise KeysError(f"{lab.root} is not a key directory (it has no {lab.users.relative_to(lab.root)}): "
+                        f"make one with `swarmrt keys init {lab.root} --robots N`")
+    if not (lab.ca / "ca.key").is_file():
+        # The usual reason: it is kept offline, as docs/security.md says. `init --force` would replace every key.
+        raise KeysError(f"{lab.ca / 'ca.key'} is missing: rotate signs the new certificates with the lab CA's key; put back "
+                        f"the ca/ca.key kept offline (with its ca.crt) and run rotate again")
     try:
         return pki.load(lab.ca / "ca.key", lab.ca / "ca.crt")
     except (OSError, ValueError) as error:
-        raise KeysError(f"{lab.ca}: cannot read the lab CA ({error}); run `swarmrt keys init {lab.root}` first") from None
+        raise KeysError(f"{lab.ca}: cannot read the lab CA ({error}): ca/ca.key and ca/ca.crt must be those "
+                        f"`swarmrt keys init` wrote") from None
 
 
 def _issue_hub(lab: LabDir, ca: pki.Issued, sans: list[str], days: int) -> None:
@@ -126,7 +134,14 @@ def init(root: Path, robots: int, sans: list[str] | None = None, *, force: bool 
     """Write a new key directory for robots 0 .. robots-1 (KeysError if it exists, unless `force`)."""
     if robots < 1 or days < 1:
         raise KeysError(f"--robots and --days must be at least 1, got {robots} and {days}")
+    sans = list(sans or DEFAULT_SANS)
+    try:
+        pki.subject_alt_names(sans)  # before any file: a refused name leaves no half-made directory behind
+    except ValueError as error:
+        raise KeysError(f"--san: {error}") from None
     lab = LabDir(Path(root))
+    if lab.root.exists() and not lab.root.is_dir():
+        raise KeysError(f"{lab.root} is a file, not a directory: name a new directory for the keys")
     if lab.root.exists() and any(lab.root.iterdir()) and not force:
         raise KeysError(f"{lab.root} is not empty: it may hold the keys of a running lab. Pass --force to replace every key in it")
     if force and lab.root.exists():
@@ -136,7 +151,7 @@ def init(root: Path, robots: int, sans: list[str] | None = None, *, force: bool 
     ca = pki.new_ca("swarmrt lab CA", CA_DAYS)
     _write(lab.ca / "ca.crt", ca.cert_pem())
     _write(lab.ca / "ca.key", ca.key_pem(), secret=True)
-    _issue_hub(lab, ca, list(sans or DEFAULT_SANS), days)
+    _issue_hub(lab, ca, sans, days)
     users: dict[str, str] = {}
     for role in [robot_role(r) for r in range(robots)] + list(SERVICE_ROLES):
         _issue_role(lab, ca, role, users, days)
@@ -157,12 +172,19 @@ def rotate(root: Path, roles: list[str], sans: list[str] | None = None, days: in
     """New secrets for `roles`, signed by the existing CA: a client role gets a new certificate, key and
     password (a robot also a new MAC key; a robot id not yet in the directory is added); `hub` gets a new
     server certificate (for `sans`, default the old certificate's names). users.txt is updated."""
+    if days < 1:
+        raise KeysError(f"--days must be at least 1, got {days}")
     lab = LabDir(Path(root))
     for role in roles:
         try:
             check_role(role)
         except ValueError as error:
             raise KeysError(str(error)) from None
+    if sans:
+        try:
+            pki.subject_alt_names(sans)  # before any role is renewed: users.txt must stay in step with each auth.txt
+        except ValueError as error:
+            raise KeysError(f"--san: {error}") from None
     ca = _load_ca(lab)
     users = _read_users(lab)
     for role in roles:
