@@ -195,6 +195,26 @@ def test_loopback_stays_plain_and_tls_options_must_match_the_endpoints(keys):
         check_endpoints(["tls/192.0.2.10:7447", "tcp/127.0.0.1:7447"], Tls(hub_tls.ca, hub_tls.cert, hub_tls.key, mutual=True))
 
 
+def test_a_secure_hub_refuses_tls_files_no_client_would_take(keys, tmp_path):
+    """Each of these hubs would start and then give no client a session, each waiting for the hub with no reason."""
+    ca = pki.load(keys.ca / "ca.key", keys.ca / "ca.crt")
+    only_there = pki.issue(ca, "hub", 30, server_names=["192.0.2.5"])
+    (tmp_path / "there.crt").write_bytes(only_there.cert_pem())
+    other = pki.new_ca("another lab", 30)
+    (tmp_path / "other-ca.crt").write_bytes(other.cert_pem())
+    endpoint = "tls/127.0.0.1:7447"
+    for ca_file, cert, key, message in (
+        (keys.hub / "ca.crt", tmp_path / "there.crt", keys.hub / "hub.key", "names 192.0.2.5, not 127.0.0.1"),
+        (keys.hub / "ca.crt", keys.role("observer") / "client.crt", keys.role("observer") / "client.key", r"a client's certificate \(of observer\)"),
+        (keys.hub / "hub.key", keys.hub / "hub.crt", keys.hub / "hub.key", "--tls-ca .* is not a PEM certificate"),
+        (tmp_path / "other-ca.crt", keys.hub / "hub.crt", keys.hub / "hub.key", "is not signed by --tls-ca"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            hub_security(keys.users, KEYS.swarm, ROBOTS, [endpoint], Tls(ca_file, cert, key))
+    hub_security(keys.users, KEYS.swarm, ROBOTS, ["tls/192.0.2.5:7447", "tls/0.0.0.0:7447"], Tls(keys.hub / "ca.crt", tmp_path / "there.crt", keys.hub / "hub.key"))
+    hub_security(keys.users, KEYS.swarm, ROBOTS, ["tls/192.0.2.7:7447"], Tls(keys.hub / "ca.crt", keys.hub / "hub.crt", keys.hub / "hub.key"))  # localhost: a name
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [

@@ -190,10 +190,71 @@ def check_endpoints(listen: list[str], tls: Tls | None) -> None:
         raise ValueError(f"--mtls identifies every peer by its certificate, and --listen {plain} has none: listen on tls/ only")
 
 
+def check_hub_certificate(listen: list[str], tls: Tls) -> None:
+    """ValueError, saying how to fix it, for hub TLS files that would start a hub no client can reach: a CA file or
+    certificate that is not a PEM certificate, a client's certificate (`client.crt`) in place of the hub's, a hub
+    certificate that the given CA did not sign, or one that names only addresses and none of a tls/ endpoint's."""
+    from cryptography import x509
+    from cryptography.exceptions import InvalidSignature
+    from cryptography.x509.oid import ExtendedKeyUsageOID
+
+    from swarmrt.keys import pki
+
+    def certificate(option: str, path: Path) -> x509.Certificate:
+        try:
+            return x509.load_pem_x509_certificate(Path(path).read_bytes())
+        except ValueError:
+            raise ValueError(f"{option} {path} is not a PEM certificate: give the ca.crt and hub.crt that `swarmrt keys init` "
+                             "wrote in DIR/hub/") from None
+
+    ca = certificate("--tls-ca", tls.ca)
+    if tls.cert is None:
+        return
+    cert = certificate("--tls-cert", tls.cert)
+    common = cert.subject.get_attributes_for_oid(x509.NameOID.COMMON_NAME)
+    try:
+        usages = cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value
+    except x509.ExtensionNotFound:
+        usages = None
+    if usages is not None and ExtendedKeyUsageOID.SERVER_AUTH not in usages:
+        named = f" (of {common[0].value})" if common else ""
+        raise ValueError(f"--tls-cert {tls.cert} is a client's certificate{named}, and clients refuse it from a hub: give the hub's, "
+                         "DIR/hub/hub.crt with its hub.key")
+    try:
+        cert.verify_directly_issued_by(ca)
+    except (ValueError, TypeError, InvalidSignature):  # another issuer's name, or its signature
+        raise ValueError(f"--tls-cert {tls.cert} is not signed by --tls-ca {tls.ca}, so the clients that trust that CA refuse it: "
+                         "give the ca.crt, hub.crt and hub.key of one key directory (DIR/hub/)") from None
+    try:
+        names = pki.server_names(cert)
+    except x509.ExtensionNotFound:
+        names = []
+    addresses = set()
+    for name in names:
+        try:
+            addresses.add(ipaddress.ip_address(name))
+        except ValueError:
+            return  # a host name: clients may dial the hub by it, whatever address it listens on
+    for endpoint in listen:
+        if not endpoint.startswith("tls/"):
+            continue
+        host = endpoint.partition("/")[2].split("?")[0].split("#")[0].rpartition(":")[0].strip("[]")
+        try:
+            address = ipaddress.ip_address(host)
+        except ValueError:
+            continue
+        if not address.is_unspecified and address not in addresses:
+            raise ValueError(f"--listen {endpoint}: the hub's certificate {tls.cert} names {', '.join(names) or 'no host'}, not {host}, "
+                             f"and a client dialling {host} refuses it: listen on an address it names, or renew it with "
+                             f"`swarmrt keys rotate DIR hub --san {host}`")
+
+
 def hub_security(dictionary: str | Path, swarm: str, robots: int, listen: list[str] | None = None, tls: Tls | None = None) -> dict[str, Any]:
     """Extra Zenoh config of a secure hub: usrpwd authentication against `dictionary`, the access control,
     and TLS on its `tls/` endpoints (ValueError for endpoints `check_endpoints` refuses)."""
     check_endpoints(list(listen or ()), tls)
+    if tls is not None:
+        check_hub_certificate(list(listen or ()), tls)
     dictionary = Path(dictionary).resolve()
     mutual = tls is not None and tls.mutual
     return {
