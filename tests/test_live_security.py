@@ -172,3 +172,22 @@ def test_a_robot_started_with_another_robots_login_stops_before_it_connects(tmp_
     assert done.stderr.strip().splitlines() == [
         "swarmrt: error: --auth: robot 3 must log in as robot3, but its credentials are user 'robot5': "
         "the hub's access control would deny everything it sends"]
+
+
+def test_a_client_certificate_of_another_user_is_refused_before_connecting(tmp_path):
+    """With --mtls the hub grants robot3's rights only on a link named robot3: robot2's client.crt would leave it deaf and mute."""
+    from swarmrt.drivers.live.session import Tls
+    from swarmrt.keys import lab
+
+    keys = lab.init(tmp_path / "keys", robots=4)
+    robot3 = ("robot3", "pw")
+
+    def files(role: str) -> Tls:
+        return Tls(keys.role(role) / "ca.crt", keys.role(role) / "client.crt", keys.role(role) / "client.key")
+
+    check_login("robot", 3, robot3, files("robot3"))
+    check_login("robot", 3, robot3, Tls(keys.role("robot3") / "ca.crt"))  # no certificate: a hub without --mtls
+    with pytest.raises(ConfigError, match=r"robot2's certificate, and --auth logs in as 'robot3'.*give robot3/client.crt"):
+        check_login("robot", 3, robot3, files("robot2"))
+    with pytest.raises(ConfigError, match="observer's certificate"):
+        check_login("world", None, ("world", "pw"), files("observer"))

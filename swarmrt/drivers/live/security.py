@@ -68,7 +68,26 @@ def robot_of_user(user: str) -> int | None:
     return int(user[5:]) if user.startswith("robot") and user[5:].isdigit() else None
 
 
-def check_login(role: str, robot: int | None, credentials: tuple[str, str] | None) -> None:
+def check_certificate(credentials: tuple[str, str] | None, tls: Tls | None) -> None:
+    """ConfigError (of --tls-cert) unless a client certificate, if any, bears the login's user name: with --mtls the
+    hub grants a user's rights only on a link whose certificate is named as the user, and denies every message of
+    any other link without telling it (another role's client.crt, say robot2's for robot 3)."""
+    if credentials is None or tls is None or tls.cert is None:
+        return
+    from cryptography import x509
+
+    try:
+        cert = x509.load_pem_x509_certificate(Path(tls.cert).read_bytes())
+    except (OSError, ValueError):
+        raise ConfigError(f"--tls-cert {tls.cert}: not a PEM certificate (give the client.crt of this role's key directory)") from None
+    names = [str(attribute.value) for attribute in cert.subject.get_attributes_for_oid(x509.NameOID.COMMON_NAME)]
+    if credentials[0] not in names:
+        raise ConfigError(f"--tls-cert {tls.cert} is {names[0] if names else 'no user'}'s certificate, and --auth logs in as "
+                          f"{credentials[0]!r}: a hub with --mtls would deny everything it sends; give {credentials[0]}/client.crt "
+                          "and client.key")
+
+
+def check_login(role: str, robot: int | None, credentials: tuple[str, str] | None, tls: Tls | None = None) -> None:
     """ConfigError (of --auth) unless `credentials` (user, password), if any, log a process in as its role, so that
     access control lets it speak: robot r's process as robot<r>, the world as world*, motion
     capture as mocap*. The hub denies a wrong login's every message without telling it, so a
@@ -83,6 +102,7 @@ def check_login(role: str, robot: int | None, credentials: tuple[str, str] | Non
     elif not user.startswith(role):
         raise ConfigError(f"--auth: the {role} process must log in as a {role}* user, but its credentials are user {user!r}: "
                          f"the hub's access control would deny everything it sends")
+    check_certificate(credentials, tls)
 
 
 def _role_rules(user: str, keys: Keys, robots: int) -> list[dict[str, Any]]:
