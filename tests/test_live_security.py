@@ -191,3 +191,13 @@ def test_a_client_certificate_of_another_user_is_refused_before_connecting(tmp_p
         check_login("robot", 3, robot3, files("robot2"))
     with pytest.raises(ConfigError, match="observer's certificate"):
         check_login("world", None, ("world", "pw"), files("observer"))
+    # The robot process checks it too, before it connects (exit 2): as the user starts it.
+    robot = keys.role("robot3")
+    done = subprocess.run([sys.executable, "-m", "swarmrt.cli", "robot", "--id", "3", "gossip", "--auth", str(robot / "auth.txt"),
+                           "--hub", f"tls/127.0.0.1:{free_loopback_port()}", "--tls-ca", str(robot / "ca.crt"),
+                           "--tls-cert", str(keys.role("robot2") / "client.crt"), "--tls-key", str(keys.role("robot2") / "client.key"),
+                           "--start", "now", "--duration", "1"], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "robot2's certificate, and --auth logs in as 'robot3'" in done.stderr, done.stderr
+    missing = subprocess.run([sys.executable, "-m", "swarmrt.cli", "robot", "--id", "3", "gossip", "--auth", str(tmp_path / "nope.txt"),
+                              "--start", "now", "--duration", "1"], capture_output=True, text=True, timeout=60)
+    assert missing.returncode == 2 and missing.stderr.strip().splitlines()[-1] == f"swarmrt: error: --auth: {tmp_path / 'nope.txt'}: no such file"

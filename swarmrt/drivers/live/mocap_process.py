@@ -53,7 +53,7 @@ class MocapProcess:
         capture: CaptureFactory = make_capture,
         tls: Tls | None = None,
     ) -> None:
-        check_login("mocap", None, credentials)
+        check_login("mocap", None, credentials, tls)
         self.config = config
         self.keys = keys
         self.tracker = Tracker(config.bodies, config.staleness)

@@ -125,7 +125,7 @@ class RobotProcess:
         """
         if robot_id < 0:
             raise ValueError(f"robot_id must be >= 0, got {robot_id}")
-        check_login("robot", robot_id, credentials)
+        check_login("robot", robot_id, credentials, tls)
         self.id = robot_id
         self.config = config
         self.keys = keys

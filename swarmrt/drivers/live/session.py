@@ -84,8 +84,13 @@ def robot_id_of(key: object) -> int | None:
 
 
 def read_credentials(path: str | Path) -> tuple[str, str]:
-    """(user, password) from a file holding one `user:password` line."""
-    text = Path(path).read_text().strip()
+    """(user, password) from a file holding one `user:password` line (ValueError naming the file)."""
+    try:
+        text = Path(path).read_text().strip()
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such file") from None
+    except OSError as error:
+        raise ValueError(f"{path}: cannot read it ({error.strerror})") from None
     user, sep, password = text.partition(":")
     if not sep or not user or not password or "\n" in text:
         raise ValueError(f"{path}: credentials file must hold one line `user:password`")

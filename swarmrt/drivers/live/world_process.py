@@ -59,7 +59,7 @@ class WorldProcess:
         """
         if command_timeout <= 0:
             raise ValueError(f"command_timeout must be > 0 s, got {command_timeout}")
-        check_login("world", None, credentials)
+        check_login("world", None, credentials, tls)
         self.config = config
         self.keys = keys
         self.period = 1.0 / config.run.rate
