@@ -110,14 +110,6 @@ def check_same_run(start: dict, who: str, config: Config, script: str | None = N
     started by hand elsewhere with another --config, --set or script would run another experiment
     in the same swarm, and one on a clock that is off steps out of phase with the rest. A start
     without them (given with --start) is not checked."""
-    if "clock_offset" in start:
-        least, most = start["clock_offset"]
-        tolerance = CLOCK_TOLERANCE / config.run.rate
-        if least > tolerance or most < -tolerance:  # off by more than the tolerance, however long the reply took
-            off = least if least > 0 else -most
-            raise ConfigError(f"{who}: this machine's clock is {off * 1e3:.0f} ms {'behind' if least > 0 else 'ahead of'} the launch's "
-                              f"(more than {tolerance * 1e3:g} ms, a tenth of a control period): every process steps on its own "
-                              "clock, so synchronise this machine's clock with the launch's (NTP or chrony) and start it again")
     if "config" in start:
         mine = run_values(config)
         key = first_difference(mine, start["config"])
@@ -127,6 +119,14 @@ def check_same_run(start: dict, who: str, config: Config, script: str | None = N
                               "start it with the launch's --config file and --set options, as the command the launch printed")
     if script is not None and "script" in start and start["script"] != script:
         raise ConfigError(f"{who}: its script is not the launch's (another SHA-256): copy the launch's script to this machine")
+    if "clock_offset" in start:  # after the config: its rate sets the tolerance
+        least, most = start["clock_offset"]
+        tolerance = CLOCK_TOLERANCE / config.run.rate
+        if least > tolerance or most < -tolerance:  # off by more than the tolerance, however long the reply took
+            off = least if least > 0 else -most
+            raise ConfigError(f"{who}: this machine's clock is {off * 1e3:.0f} ms {'behind' if least > 0 else 'ahead of'} the launch's "
+                              f"(more than {tolerance * 1e3:g} ms, a tenth of a control period): every process steps on its own "
+                              "clock, so synchronise this machine's clock with the launch's (NTP or chrony) and start it again")
 
 
 def _value_at(values: Any, key: str) -> Any:
