@@ -211,6 +211,7 @@ def test_a_secure_hub_refuses_tls_files_no_client_would_take(keys, tmp_path):
     ):
         with pytest.raises(ValueError, match=message):
             hub_security(keys.users, KEYS.swarm, ROBOTS, [endpoint], Tls(ca_file, cert, key))
+    # Only the hub's Zenoh config is built here: nothing binds these addresses.
     hub_security(keys.users, KEYS.swarm, ROBOTS, ["tls/192.0.2.5:7447", "tls/0.0.0.0:7447"], Tls(keys.hub / "ca.crt", tmp_path / "there.crt", keys.hub / "hub.key"))
     hub_security(keys.users, KEYS.swarm, ROBOTS, ["tls/192.0.2.7:7447"], Tls(keys.hub / "ca.crt", keys.hub / "hub.crt", keys.hub / "hub.key"))  # localhost: a name
 

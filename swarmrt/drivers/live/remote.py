@@ -9,14 +9,13 @@ with mutual TLS the launch's own processes show the certificates of the key dire
 
 from __future__ import annotations
 
-import ipaddress
 import re
 from pathlib import Path
 from typing import Collection, Mapping
 
 from swarmrt.config import ConfigError
 from swarmrt.drivers.live.security import is_loopback
-from swarmrt.drivers.live.session import Tls
+from swarmrt.drivers.live.session import Tls, endpoint_host
 
 
 def remote_ids(text: str, robots: int) -> list[int]:
@@ -54,15 +53,6 @@ def id_ranges(ids: Collection[int]) -> str:
 
 def remote_said(ids: Collection[int]) -> str:
     return f"remote robot{'s' if len(ids) > 1 else ''} {id_ranges(ids)}"
-
-
-def endpoint_host(endpoint: str) -> str:
-    """The host of a Zenoh endpoint `proto/host:port`, an IP address in its normal form."""
-    host = endpoint.partition("/")[2].split("?")[0].split("#")[0].rpartition(":")[0].strip("[]")
-    try:
-        return str(ipaddress.ip_address(host))
-    except ValueError:
-        return host
 
 
 def certificate_names(cert: Path) -> list[str]:

@@ -189,7 +189,6 @@ class RobotProcess:
         if start is not None:
             told.follow(start)
             check_same_run(start, f"robot {self.id}", self.config, self.runtime.script.sha256 or None)
-        if start is not None:
             with fewer_collections():
                 self._tick(start, stop, tx, log, local)
         self.runtime.close()

@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from swarmrt.config import ConfigError
-from swarmrt.drivers.live.session import HUB, Keys, Tls
+from swarmrt.drivers.live.session import HUB, Keys, Tls, endpoint_host
 from swarmrt.keys.users import read_dictionary
 
 ALL_MESSAGES = [
@@ -177,8 +177,7 @@ def example_access_control(users_file: str | Path, robots: int = 3) -> str:
 
 def is_loopback(endpoint: str) -> bool:
     """Whether a Zenoh endpoint (`proto/host:port`, maybe with ?config or #metadata) is on a loopback address."""
-    address = endpoint.partition("/")[2].split("?")[0].split("#")[0]
-    host = address.rpartition(":")[0].strip("[]")
+    host = endpoint_host(endpoint)
     if host == "localhost":
         return True
     try:
@@ -258,7 +257,7 @@ def check_hub_certificate(listen: list[str], tls: Tls) -> None:
     for endpoint in listen:
         if not endpoint.startswith("tls/"):
             continue
-        host = endpoint.partition("/")[2].split("?")[0].split("#")[0].rpartition(":")[0].strip("[]")
+        host = endpoint_host(endpoint)
         try:
             address = ipaddress.ip_address(host)
         except ValueError:

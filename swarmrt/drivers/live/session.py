@@ -58,7 +58,7 @@ class Keys:
 
     @property
     def stop(self) -> str:
-        """The launcher's word that the run ends early ({"why": text}): every robot and world of the swarm stops at it."""
+        """The launcher's word that the run ends early ({"why": text, "launch": id}): every robot and world of that launch stops at it."""
         return f"{self.prefix}/stop"
 
     @property
@@ -244,18 +244,27 @@ def open_router(listen: list[str], connect: list[str]) -> zenoh.Session:
     return zenoh.open(zenoh_config("router", listen=listen, connect=connect))
 
 
+def endpoint_host(endpoint: str) -> str:
+    """The host of a Zenoh endpoint `proto/host:port[?config][#metadata]`, an IP address in its normal form."""
+    host = endpoint.partition("/")[2].split("?")[0].split("#")[0].rpartition(":")[0].strip("[]")
+    try:
+        return str(ipaddress.ip_address(host))
+    except ValueError:
+        return host
+
+
 def endpoint_taken(endpoint: str) -> bool:
     """Whether another program listens on a tcp/ or tls/ endpoint of an IP address (binding it fails
     with EADDRINUSE). False where it cannot tell: a host name, options after the port, an address
     that is not this machine's (the hub's own error says so)."""
     kind, _, address = endpoint.partition("/")
-    host, sep, port = address.rpartition(":")
-    host = host.removeprefix("[").removesuffix("]")
+    port = address.rpartition(":")[2]
+    host = endpoint_host(endpoint)
     try:
         family = socket.AF_INET6 if ipaddress.ip_address(host).version == 6 else socket.AF_INET
     except ValueError:
         return False
-    if kind not in ("tcp", "tls") or not sep or not port.isdigit():
+    if kind not in ("tcp", "tls") or not port.isdigit():
         return False
     with socket.socket(family) as probe:
         probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as a listener does: only a live socket is in the way
