@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import signal
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -11,6 +13,7 @@ from swarmrt.config import validate
 from swarmrt.drivers.lockstep import LockstepSim
 from swarmrt.recorder import Recorder
 from swarmrt.runtime import Script
+from swarmrt.runtime.step_limit import StepLimit
 
 
 def run(tmp_path: Path, source: str, workers: int = 1, **run_keys) -> LockstepSim:
@@ -130,3 +133,48 @@ def test_a_bad_argument_fails_at_the_call_that_took_it(tmp_path, call, message):
     """)
     assert sim.summary_["failed_robots"] == [0]
     assert sim.recorder.events[0][2].splitlines()[-1] == f"TypeError: {message}" or message in sim.recorder.events[0][2]
+
+
+@pytest.fixture
+def process_alarm():
+    """The process's own SIGALRM handler (a test runner's timeout, say), recording when it fires."""
+    fired: list[float] = []
+    previous = signal.signal(signal.SIGALRM, lambda *_: fired.append(time.monotonic()))
+    try:
+        yield fired
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def test_a_step_keeps_the_time_left_on_the_process_own_alarm(process_alarm):
+    signal.setitimer(signal.ITIMER_REAL, 5.0)
+    with StepLimit(1.0):
+        pass
+    assert 4.5 < signal.getitimer(signal.ITIMER_REAL)[0] <= 5.0 and not process_alarm
+
+
+def test_the_process_own_alarm_due_during_a_step_fires_then_and_the_step_goes_on(process_alarm):
+    start = time.monotonic()
+    signal.setitimer(signal.ITIMER_REAL, 0.1)
+    with StepLimit(5.0):
+        while time.monotonic() - start < 0.4:
+            pass
+    assert len(process_alarm) == 1 and 0.1 <= process_alarm[0] - start < 0.4
+    assert signal.getitimer(signal.ITIMER_REAL)[0] == 0.0  # spent, not set again
+
+
+def test_a_run_with_step_limits_keeps_the_process_alarm_and_its_own_limit(tmp_path, process_alarm):
+    start = time.monotonic()
+    signal.setitimer(signal.ITIMER_REAL, 0.2)
+    sim = run(tmp_path, """
+        import time
+
+        def step(robot):
+            time.sleep(0.02)
+            if robot.id == 1 and robot.step_count == 5:
+                while True:
+                    pass
+    """, step_time_limit=0.3)
+    assert len(process_alarm) == 1 and 0.2 <= process_alarm[0] - start < 1.0  # fired in the run, once
+    assert sim.summary_["failed_robots"] == [1] and sim.stepped == [10, 5, 10]

@@ -6,14 +6,21 @@ whatever Python code is running then, which the runtime handles as the script ra
 robot fails and stops, the swarm goes on. Signals reach the main thread only, so elsewhere
 (a thread of the caller's) there is no limit. Code stuck in C without returning to Python
 (a numpy call that never ends) is not interrupted either.
+
+The process may have an alarm of its own (a test runner's timeout, a program embedding the
+simulator): a step keeps it. Its handler is kept and called for its alarm, and the time left
+on its timer runs on after the step; one that fell due during the step fires when the step ends.
 """
 
 from __future__ import annotations
 
 import _signal  # getsignal without signal's enum conversion, a tenth of its cost: it runs every step
+import os
 import signal
 import threading
+import time
 from types import FrameType, TracebackType
+from typing import Any
 
 
 class StepTimeLimit(Exception):
@@ -24,26 +31,59 @@ class StepLimit:
     def __init__(self, seconds: float | None) -> None:
         self.seconds = seconds
         self._armed = False
+        self._mine_at = 0.0  # when this step's limit falls due (monotonic)
+        self._outer_at = 0.0  # when the process's own alarm falls due; 0.0: it has none
+        self._outer_interval = 0.0
 
     def __enter__(self) -> StepLimit:
         if self.seconds is not None and threading.get_ident() == threading.main_thread().ident:
-            if _signal.getsignal(signal.SIGALRM) is not _on_alarm:
+            handler = _signal.getsignal(signal.SIGALRM)
+            if handler is not _on_alarm:
+                _outer_handler[0] = handler
                 signal.signal(signal.SIGALRM, _on_alarm)
             _current[0] = self
             self._armed = True
-            signal.setitimer(signal.ITIMER_REAL, self.seconds)
+            delay, self._outer_interval = signal.setitimer(signal.ITIMER_REAL, self.seconds)
+            if delay > 0.0:  # rare: only a process with an alarm of its own reads the clock
+                now = time.monotonic()
+                self._mine_at, self._outer_at = now + self.seconds, now + delay
+                if delay < self.seconds:
+                    signal.setitimer(signal.ITIMER_REAL, delay)
         return self
 
     def __exit__(self, kind: type[BaseException] | None, error: BaseException | None, trace: TracebackType | None) -> None:
         if self._armed:
-            self._armed = False  # first: an alarm that lands from here on is ignored (_on_alarm)
+            self._armed = False  # first: an alarm that lands from here on is not this limit's (_on_alarm)
             signal.setitimer(signal.ITIMER_REAL, 0)
+            if self._outer_at:
+                # One that fell due meanwhile fires now, as it would have without the step.
+                signal.setitimer(signal.ITIMER_REAL, max(self._outer_at - time.monotonic(), 1e-6), self._outer_interval)
+                self._outer_at = 0.0
+
+    def _outer_fell_due(self) -> bool:
+        """Whether the alarm now is the process's own, due before this limit; if so the timer is
+        set again for what is due next."""
+        if not self._outer_at:
+            return False
+        now = time.monotonic()
+        if now >= self._mine_at:
+            return False
+        self._outer_at = self._outer_at + self._outer_interval if self._outer_interval else 0.0
+        signal.setitimer(signal.ITIMER_REAL, max(min(self._mine_at, self._outer_at or self._mine_at) - now, 1e-6))
+        return True
 
 
 _current: list[StepLimit | None] = [None]  # the limit armed last (one step at a time per process)
+_outer_handler: list[Any] = [signal.SIG_DFL]  # the process's own SIGALRM handler, kept for its alarms
 
 
 def _on_alarm(signum: int, frame: FrameType | None) -> None:
     limit = _current[0]
-    if limit is not None and limit._armed:
+    if limit is not None and limit._armed and not limit._outer_fell_due():
         raise StepTimeLimit(f"the step took longer than {limit.seconds:g} s of wall time (run.step_time_limit)")
+    handler = _outer_handler[0]
+    if callable(handler):
+        handler(signum, frame)
+    elif handler == signal.SIG_DFL:  # SIGALRM's default action ends the process: so it does
+        signal.signal(signal.SIGALRM, signal.SIG_DFL)
+        os.kill(os.getpid(), signal.SIGALRM)
