@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import csv
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import dask
@@ -68,8 +70,10 @@ stats = ["mean", "std"]
 
 @pytest.fixture(scope="module")
 def cluster():
-    # Forked workers start in a second, with swarmrt already imported; spawned ones take ~10 s each on a loaded machine.
-    with dask.config.set({"distributed.worker.multiprocessing-method": "fork"}), LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", scheduler_port=0,
+    # Workers from a fork server start in a second or two; spawned ones take ~10 s each on a loaded machine. Not
+    # forked from this process: its threads (the cluster's own, xdist's) held locks a forked worker may wait on
+    # for ever (a worker stuck at the cluster's close had hung the suite).
+    with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}), LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", scheduler_port=0,
                       dashboard_address=None, worker_dashboard_address=None) as local:
         yield local
 
@@ -218,3 +222,44 @@ def test_dask_workers_that_keep_dying_stop_the_sweep_in_one_line_naming_the_run(
         "with os._exit; distributed.scheduler.allowed-failures = 0); the workers' logs say why; "
         f"0 of 1 runs are in {out / 'runs.csv'}, and the same command resumes the others")
     assert "Traceback" not in "\n".join(err)
+
+
+# The script takes a lock of a module of the sweep's process; a thread of that process holds it for the whole sweep.
+NEEDS_LOCK = """
+import sys
+sys.path.insert(0, {folder!r})
+import held_lock
+
+def step(robot):
+    with held_lock.LOCK:
+        robot.log("took", 1.0)
+"""
+
+TAKE_LOCK_AND_SWEEP = """
+import sys, threading
+from pathlib import Path
+sys.path.insert(0, {folder!r})
+import held_lock
+from swarmrt.experiments.executors import LocalExecutor
+from swarmrt.experiments.specs import load_spec
+from swarmrt.experiments.sweep import run_sweep
+
+held_lock.LOCK.acquire()  # as a thread of Rerun's, Zenoh's or a BLAS pool may hold a lock at the fork
+threading.Thread(target=lambda: None).start()
+outcome = run_sweep(load_spec({spec!r}), Path({out!r}), LocalExecutor(2), progress=False)
+print(outcome.completed)
+"""
+
+
+def test_local_workers_start_clean_of_the_locks_held_in_the_sweep_process(tmp_path: Path) -> None:
+    (tmp_path / "held_lock.py").write_text("import threading\nLOCK = threading.Lock()\n")
+    (tmp_path / "needs_lock.py").write_text(NEEDS_LOCK.format(folder=str(tmp_path)))
+    spec = tmp_path / "spec.toml"
+    spec.write_text('[sweep]\nscript = "needs_lock.py"\nseeds = [1]\n\n[grid]\nN = [2, 3]\n\n[run]\nduration = 0.3\n\n'
+                    '[report.took]\nmetric = "took"\nof = "robots"\nreduce = "mean"\n')
+    program = TAKE_LOCK_AND_SWEEP.format(folder=str(tmp_path), spec=str(spec), out=str(tmp_path / "out"))
+    # A forked worker would inherit the lock held, and wait on it until its step limit.
+    result = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0 and result.stdout.split() == ["2"], result.stderr
+    with open(tmp_path / "out" / "runs.csv", newline="") as handle:  # forked, each robot would fail at its step limit
+        assert [(row["took"], row["script_errors"]) for row in csv.DictReader(handle)] == [("1.0", "0")] * 2

@@ -100,6 +100,17 @@ class _LocalSession:
                 yield result
 
 
+def _worker_context() -> multiprocessing.context.BaseContext:
+    """Workers forked from a server process that has only imported the runner, not from this process.
+    A fork copies every lock of this process but none of its threads (Rerun's, Zenoh's, a BLAS pool's, a
+    test runner's, the caller's): a worker that needs a lock one of them held at the fork waits for ever."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(["swarmrt.experiments.runner"])  # imported once: each worker starts at once
+    return context
+
+
 class LocalExecutor:
     """`workers` processes on this machine (default os.cpu_count()); a run per process at a time.
     After a worker dies, the runs not yet delivered are run again on a fresh pool (`restarts` times at most)."""
@@ -113,7 +124,7 @@ class LocalExecutor:
 
     @contextmanager
     def session(self, jobs: list[RunJob]) -> Iterator[_LocalSession]:
-        context = multiprocessing.get_context()
+        context = _worker_context()
         stop = context.Event()
 
         def make_pool() -> ProcessPoolExecutor:
