@@ -702,7 +702,9 @@ def test_a_key_that_is_not_64_hex_digits_is_refused(build: Path, tmp_path: Path)
 @pytest.mark.parametrize("telemetry_hz", [50, 1000])
 def test_command_round_trip(build: Path, key_file: Path, codec: Codec, telemetry_hz: int) -> None:
     """Command sent -> first telemetry acknowledging it, and what the MAC costs of that."""
-    running = Agent(build, key_file, "--telemetry-hz", str(telemetry_hz))
+    # A watchdog longer than the test: this process descheduled past the default 300 ms on a loaded machine
+    # would lose its session, and the next command its acknowledgement (the watchdog tests measure that).
+    running = Agent(build, key_file, "--telemetry-hz", str(telemetry_hz), "--watchdog-ms", "60000")
     host = Host(running)
     try:
         host.connect()
