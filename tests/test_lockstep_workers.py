@@ -253,3 +253,41 @@ def test_ctrl_c_stops_a_run_on_workers_cleanly_and_keeps_what_was_recorded(tmp_p
     assert (out / "metrics.csv").read_text().count("\n") > 6  # the steps before Ctrl-C are there
     assert _wait_gone(workers)
 
+
+STUCK = """
+import time
+from pathlib import Path
+
+def step(robot):
+    if robot.step_count == 3:
+        Path(robot.params["marks"], str(robot.id)).touch()
+        time.sleep(1000)  # as a call into C that never returns, with a step limit longer than the test
+"""
+
+
+@pytest.mark.slow
+def test_a_second_ctrl_c_stops_a_run_whose_workers_do_not_answer(tmp_path: Path) -> None:
+    script, marks, out = tmp_path / "stuck.py", tmp_path / "marks", tmp_path / "out"
+    script.write_text(textwrap.dedent(STUCK))
+    marks.mkdir()
+    sim = subprocess.Popen([sys.executable, "-m", "swarmrt.cli", "sim", str(script), "--robots", "6", "--duration", "100",
+                            "--workers", "3", "--set", f'params.marks="{marks}"', "--set", "run.step_time_limit=1000",
+                            "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           start_new_session=True)
+    try:
+        # The first robot of each of the 3 groups (the lockstep's and 2 workers') stuck in its step.
+        assert wait_for(lambda: len(list(marks.iterdir())) == 3, timeout=60)
+        workers = [int(pid) for pid in Path(f"/proc/{sim.pid}/task/{sim.pid}/children").read_text().split()]
+        os.killpg(sim.pid, signal.SIGINT)  # held until the exchange ends, which it does not
+        time.sleep(0.5)
+        os.killpg(sim.pid, signal.SIGINT)
+        _, err = sim.communicate(timeout=30)
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+            sim.wait()
+    assert sim.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "swarmrt: interrupted" and "Traceback" not in err
+    assert (out / "metrics.csv").read_text().count("\n") > 6  # the steps before the stall are there
+    assert _wait_gone(workers, deadline=5.0)
+

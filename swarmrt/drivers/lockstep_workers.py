@@ -276,7 +276,17 @@ class RobotWorkers:
             self._holding = True
 
     def _note_interrupt(self, signum: int, frame: Any) -> None:
-        self._interrupted = True
+        if not self._interrupted:
+            self._interrupted = True
+            return
+        # A second Ctrl-C: the exchange is not ending (a worker stuck in C, where its step limit
+        # cannot reach). The workers are killed, not waited for, and the run stops now.
+        self._holding = self._interrupted = False
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        self.broken = True
+        for process in self._processes:
+            process.kill()
+        raise KeyboardInterrupt
 
     def _release_interrupts(self) -> None:
         if not self._holding:
