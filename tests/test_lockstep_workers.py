@@ -229,31 +229,6 @@ def step(robot):
 """
 
 
-@pytest.mark.slow
-def test_ctrl_c_stops_a_run_on_workers_cleanly_and_keeps_what_was_recorded(tmp_path: Path) -> None:
-    script, marks, out = tmp_path / "marking.py", tmp_path / "marks", tmp_path / "out"
-    script.write_text(textwrap.dedent(MARKING))
-    marks.mkdir()
-    # Its own process group, as a terminal's foreground job: Ctrl-C reaches every process in it.
-    sim = subprocess.Popen([sys.executable, "-m", "swarmrt.cli", "sim", str(script), "--robots", "6", "--duration", "10000",
-                            "--workers", "3", "--set", f'params.marks="{marks}"', "--out", str(out)],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    try:
-        assert wait_for(lambda: len(list(marks.iterdir())) == 6, timeout=60)
-        workers = [int(pid) for pid in Path(f"/proc/{sim.pid}/task/{sim.pid}/children").read_text().split()]
-        assert len(workers) == 2
-        os.killpg(sim.pid, signal.SIGINT)
-        _, err = sim.communicate(timeout=60)
-    finally:
-        if sim.poll() is None:
-            sim.kill()
-            sim.wait()
-    assert sim.returncode == 130, err
-    assert err.strip().splitlines()[-1] == "swarmrt: interrupted" and "Traceback" not in err
-    assert (out / "metrics.csv").read_text().count("\n") > 6  # the steps before Ctrl-C are there
-    assert _wait_gone(workers)
-
-
 STUCK = """
 import time
 from pathlib import Path
@@ -266,28 +241,34 @@ def step(robot):
 
 
 @pytest.mark.slow
-def test_a_second_ctrl_c_stops_a_run_whose_workers_do_not_answer(tmp_path: Path) -> None:
-    script, marks, out = tmp_path / "stuck.py", tmp_path / "marks", tmp_path / "out"
-    script.write_text(textwrap.dedent(STUCK))
+@pytest.mark.parametrize(("source", "marked", "interrupts"), [
+    (MARKING, 6, 1),  # every robot stepped: Ctrl-C ends the run at the end of the exchange
+    (STUCK, 3, 2),  # the first robot of each group (the lockstep's, 2 workers') stuck: the exchange never ends
+], ids=["ctrl-c", "twice, workers stuck"])
+def test_ctrl_c_stops_a_run_on_workers_cleanly_and_keeps_what_was_recorded(tmp_path: Path, source: str, marked: int,
+                                                                          interrupts: int) -> None:
+    script, marks, out = tmp_path / "script.py", tmp_path / "marks", tmp_path / "out"
+    script.write_text(textwrap.dedent(source))
     marks.mkdir()
-    sim = subprocess.Popen([sys.executable, "-m", "swarmrt.cli", "sim", str(script), "--robots", "6", "--duration", "100",
+    # Its own process group, as a terminal's foreground job: Ctrl-C reaches every process in it.
+    sim = subprocess.Popen([sys.executable, "-m", "swarmrt.cli", "sim", str(script), "--robots", "6", "--duration", "10000",
                             "--workers", "3", "--set", f'params.marks="{marks}"', "--set", "run.step_time_limit=1000",
                             "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                            start_new_session=True)
     try:
-        # The first robot of each of the 3 groups (the lockstep's and 2 workers') stuck in its step.
-        assert wait_for(lambda: len(list(marks.iterdir())) == 3, timeout=60)
+        assert wait_for(lambda: len(list(marks.iterdir())) == marked, timeout=60)
         workers = [int(pid) for pid in Path(f"/proc/{sim.pid}/task/{sim.pid}/children").read_text().split()]
-        os.killpg(sim.pid, signal.SIGINT)  # held until the exchange ends, which it does not
-        time.sleep(0.5)
-        os.killpg(sim.pid, signal.SIGINT)
-        _, err = sim.communicate(timeout=30)
+        assert len(workers) == 2
+        for _ in range(interrupts):
+            time.sleep(0.5)  # the lockstep has taken the one before
+            os.killpg(sim.pid, signal.SIGINT)
+        _, err = sim.communicate(timeout=60)
     finally:
         if sim.poll() is None:
             sim.kill()
             sim.wait()
     assert sim.returncode == 130, err
     assert err.strip().splitlines()[-1] == "swarmrt: interrupted" and "Traceback" not in err
-    assert (out / "metrics.csv").read_text().count("\n") > 6  # the steps before the stall are there
-    assert _wait_gone(workers, deadline=5.0)
+    assert (out / "metrics.csv").read_text().count("\n") > 6  # the steps before Ctrl-C are there
+    assert _wait_gone(workers)
 
