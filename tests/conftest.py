@@ -57,7 +57,8 @@ def pytest_configure_node(node) -> None:  # xdist, in the controller: where its 
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
     marker = item.get_closest_marker("timeout")
-    timeout = float(marker.args[0]) if marker and marker.args else float(item.config.getini("timeout") or 0)
+    given = item.config.getoption("timeout")  # --timeout S, over the ini's
+    timeout = float(marker.args[0] if marker and marker.args else given if given is not None else item.config.getini("timeout") or 0)
     if not timeout:
         return (yield)
     out = item.config.stash[_WATCHDOG_FILE]
