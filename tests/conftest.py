@@ -62,7 +62,7 @@ def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> 
     if not timeout:
         return (yield)
     out = item.config.stash[_WATCHDOG_FILE]
-    if out.seekable():  # a worker's file: it names the test (on a terminal, the stack does)
+    if hasattr(item.config, "workerinput"):  # a worker's own file names the test (on stderr, the stack does)
         out.seek(0)
         out.truncate()
         out.write(f"{item.nodeid} ran past its {timeout:g} s timeout and {WATCHDOG_MARGIN_S} s more:\n")
