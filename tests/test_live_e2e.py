@@ -202,9 +202,10 @@ def test_a_stopped_launch_ends_every_process_and_still_writes_the_summary(tmp_pa
     command = [sys.executable, "-m", "swarmrt.cli", "launch", str(GOSSIP), "--robots", "3", "--duration", "60",
                "--listen", _endpoint(), "--out", str(out)]
     # Started as a shell starts a background job (`swarmrt launch ... &` in a script): SIGINT ignored,
-    # inherited; a Ctrl-C (kill -INT) must stop it all the same.
-    launcher = subprocess.Popen(command, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    # inherited across the exec; a Ctrl-C (kill -INT) must stop it all the same. (By a shell, not a
+    # preexec_fn: Python code between fork and exec may wait on a lock of this process's other threads.)
+    launcher = subprocess.Popen(["sh", "-c", 'trap "" INT; exec "$@"', "sh", *command], start_new_session=True,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     status: list[str] = []
     reader = threading.Thread(target=lambda: status.extend(launcher.stderr), daemon=True)
     reader.start()
