@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -18,6 +19,7 @@ from swarmrt.cli import main
 from swarmrt.experiments.executors import DaskExecutor, LocalExecutor
 from swarmrt.experiments.specs import load_spec
 from swarmrt.experiments.sweep import run_sweep
+from live_harness import wait_for
 from test_sweep_measures import typo_warning, warnings_in, write_rare_spec
 
 # Every robot logs how many it hears; a robot of the first run to start kills its own worker process
@@ -263,3 +265,40 @@ def test_local_workers_start_clean_of_the_locks_held_in_the_sweep_process(tmp_pa
     assert result.returncode == 0 and result.stdout.split() == ["2"], result.stderr
     with open(tmp_path / "out" / "runs.csv", newline="") as handle:  # forked, each robot would fail at its step limit
         assert [(row["took"], row["script_errors"]) for row in csv.DictReader(handle)] == [("1.0", "0")] * 2
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_a_local_sweep_keeping_its_finished_runs_and_leaves_no_process(tmp_path: Path) -> None:
+    (tmp_path / "logs.py").write_text("def step(robot):\n    robot.log('x', 1.0)\n")
+    (tmp_path / "spec.toml").write_text('[sweep]\nscript = "logs.py"\nseeds = [1, 2, 3, 4, 5, 6, 7, 8]\n\n[grid]\nN = [10]\n\n'
+                                        '[run]\nduration = 100\n\n[report.x]\nmetric = "x"\nof = "robots"\nreduce = "mean"\n')
+    runs = tmp_path / "out" / "runs.csv"
+    # Its own process group, as a terminal's foreground job: Ctrl-C reaches the workers and the fork server too.
+    sweep = subprocess.Popen([sys.executable, "-m", "swarmrt.cli", "sweep", str(tmp_path / "spec.toml"), "--out",
+                              str(tmp_path / "out"), "--workers", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, start_new_session=True)
+    try:
+        assert wait_for(lambda: runs.exists() and runs.read_text().count("\n") >= 2, timeout=120)
+        os.killpg(sweep.pid, signal.SIGINT)
+        _, err = sweep.communicate(timeout=120)
+    finally:
+        if sweep.poll() is None:
+            os.killpg(sweep.pid, signal.SIGKILL)
+            sweep.wait()
+    assert sweep.returncode == 130, err
+    done = runs.read_text().count("\n") - 1
+    assert err.strip().splitlines()[-1] == (f"swarmrt sweep spec: interrupted, {done} of 8 runs in {runs}; "
+                                            "the same command resumes") and "Traceback" not in err
+    assert 1 <= done < 8
+    assert wait_for(lambda: not _group_members(sweep.pid), timeout=20)  # workers, fork server, resource tracker
+
+
+def _group_members(group: int) -> list[int]:
+    return [int(pid) for pid in os.listdir("/proc") if pid.isdigit() and _process_group(int(pid)) == group]
+
+
+def _process_group(pid: int) -> int | None:
+    try:
+        return os.getpgid(pid)
+    except ProcessLookupError:
+        return None
