@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import signal
+import subprocess
+import sys
 import textwrap
 import time
 from pathlib import Path
@@ -13,6 +15,7 @@ from swarmrt.config import validate
 from swarmrt.drivers.lockstep import LockstepSim
 from swarmrt.recorder import Recorder
 from swarmrt.runtime import Script
+from swarmrt.runtime import step_limit
 from swarmrt.runtime.step_limit import StepLimit
 
 
@@ -152,6 +155,28 @@ def test_a_step_keeps_the_time_left_on_the_process_own_alarm(process_alarm):
     with StepLimit(1.0):
         pass
     assert 4.5 < signal.getitimer(signal.ITIMER_REAL)[0] <= 5.0 and not process_alarm
+    assert signal.getsignal(signal.SIGALRM) is not step_limit._on_alarm  # its own handler, between steps
+
+
+# SIGALRM held back through a step that takes its whole limit: its alarm is taken only after the step.
+LATE_ALARM = """
+import signal, time
+from swarmrt.runtime.step_limit import StepLimit
+
+signal.pthread_sigmask(signal.SIG_BLOCK, [signal.SIGALRM])
+with StepLimit(0.05):
+    end = time.monotonic() + 0.2
+    while time.monotonic() < end:
+        pass
+signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGALRM])
+print("alive")
+"""
+
+
+def test_the_alarm_of_a_step_that_has_just_ended_is_dropped_not_passed_on() -> None:
+    # A process without a SIGALRM handler of its own: passed on, the alarm's default action would end it.
+    result = subprocess.run([sys.executable, "-c", LATE_ALARM], capture_output=True, text=True, timeout=60)
+    assert (result.returncode, result.stdout) == (0, "alive\n"), result.stderr
 
 
 def test_the_process_own_alarm_due_during_a_step_fires_then_and_the_step_goes_on(process_alarm):

@@ -8,8 +8,10 @@ robot fails and stops, the swarm goes on. Signals reach the main thread only, so
 (a numpy call that never ends) is not interrupted either.
 
 The process may have an alarm of its own (a test runner's timeout, a program embedding the
-simulator): a step keeps it. Its handler is kept and called for its alarm, and the time left
-on its timer runs on after the step; one that fell due during the step fires when the step ends.
+simulator): a step keeps it. Its handler is called for its alarm during a step and is back in
+place between steps; the time left on its timer runs on after the step, and one that fell due
+during the step fires when the step ends. An alarm of a limit that lands just after its step
+ended (the step took the whole limit) is dropped, never passed on.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ class StepLimit:
             _current[0] = self
             self._armed = True
             delay, self._outer_interval = signal.setitimer(signal.ITIMER_REAL, self.seconds)
+            _outer_pending[0] = False  # its time left, if any, is in `delay`: this step keeps it
             if delay > 0.0:  # rare: only a process with an alarm of its own reads the clock
                 now = time.monotonic()
                 self._mine_at, self._outer_at = now + self.seconds, now + delay
@@ -55,10 +58,14 @@ class StepLimit:
         if self._armed:
             self._armed = False  # first: an alarm that lands from here on is not this limit's (_on_alarm)
             signal.setitimer(signal.ITIMER_REAL, 0)
+            handler = _outer_handler[0]
             if self._outer_at:
                 # One that fell due meanwhile fires now, as it would have without the step.
                 signal.setitimer(signal.ITIMER_REAL, max(self._outer_at - time.monotonic(), 1e-6), self._outer_interval)
                 self._outer_at = 0.0
+                _outer_pending[0] = True
+            if handler is not None and handler != signal.SIG_DFL:  # the process's own handler, between steps
+                signal.signal(signal.SIGALRM, handler)
 
     def _outer_fell_due(self) -> bool:
         """Whether the alarm now is the process's own, due before this limit; if so the timer is
@@ -75,12 +82,18 @@ class StepLimit:
 
 _current: list[StepLimit | None] = [None]  # the limit armed last (one step at a time per process)
 _outer_handler: list[Any] = [signal.SIG_DFL]  # the process's own SIGALRM handler, kept for its alarms
+_outer_pending = [False]  # the timer runs for the process's own alarm, set again after a step
 
 
 def _on_alarm(signum: int, frame: FrameType | None) -> None:
     limit = _current[0]
-    if limit is not None and limit._armed and not limit._outer_fell_due():
-        raise StepTimeLimit(f"the step took longer than {limit.seconds:g} s of wall time (run.step_time_limit)")
+    if limit is not None and limit._armed:
+        if not limit._outer_fell_due():
+            raise StepTimeLimit(f"the step took longer than {limit.seconds:g} s of wall time (run.step_time_limit)")
+    elif _outer_pending[0]:
+        _outer_pending[0] = False
+    else:
+        return  # the limit of a step that has just ended: not the process's
     handler = _outer_handler[0]
     if callable(handler):
         handler(signum, frame)
