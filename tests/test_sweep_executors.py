@@ -246,8 +246,17 @@ from swarmrt.experiments.executors import LocalExecutor
 from swarmrt.experiments.specs import load_spec
 from swarmrt.experiments.sweep import run_sweep
 
-held_lock.LOCK.acquire()  # as a thread of Rerun's, Zenoh's or a BLAS pool may hold a lock at the fork
-threading.Thread(target=lambda: None).start()
+taken = threading.Event()
+
+
+def hold() -> None:  # as a thread of Rerun's, Zenoh's or a Dask client's may hold a lock at the fork
+    with held_lock.LOCK:
+        taken.set()
+        threading.Event().wait()
+
+
+threading.Thread(target=hold, daemon=True).start()
+taken.wait()
 outcome = run_sweep(load_spec({spec!r}), Path({out!r}), LocalExecutor(2), progress=False)
 print(outcome.completed)
 """
@@ -290,7 +299,7 @@ def test_ctrl_c_stops_a_local_sweep_keeping_its_finished_runs_and_leaves_no_proc
     assert err.strip().splitlines()[-1] == (f"swarmrt sweep spec: interrupted, {done} of 8 runs in {runs}; "
                                             "the same command resumes") and "Traceback" not in err
     assert 1 <= done < 8
-    assert wait_for(lambda: not _group_members(sweep.pid), timeout=20)  # workers, fork server, resource tracker
+    assert wait_for(lambda: not _group_members(sweep.pid), timeout=20)  # its workers, and a fork server and resource tracker if any
 
 
 def _group_members(group: int) -> list[int]:

@@ -101,14 +101,26 @@ class _LocalSession:
 
 
 def _worker_context() -> multiprocessing.context.BaseContext:
-    """Workers forked from a server process that has only imported the runner, not from this process.
-    A fork copies every lock of this process but none of its threads (Rerun's, Zenoh's, a BLAS pool's, a
-    test runner's, the caller's): a worker that needs a lock one of them held at the fork waits for ever."""
+    """How the workers start: forked from this process while it has one thread (the command line's
+    case: at once, with everything imported), else forked from a server process that has only
+    imported the runner. A fork copies every lock of this process but none of its other threads
+    (Rerun's, Zenoh's, a Dask client's, a test runner's): a worker that needs a lock one of them
+    held at the fork would wait for ever."""
+    if _threads() == 1:
+        return multiprocessing.get_context("fork")
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return multiprocessing.get_context("spawn")
     context = multiprocessing.get_context("forkserver")
     context.set_forkserver_preload(["swarmrt.experiments.runner"])  # imported once: each worker starts at once
     return context
+
+
+def _threads() -> int | None:
+    """This process's threads, native ones included (Linux), or None where they cannot be counted."""
+    try:
+        return len(os.listdir("/proc/self/task"))
+    except OSError:
+        return None
 
 
 class LocalExecutor:
