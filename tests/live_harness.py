@@ -46,17 +46,25 @@ def running_hub(swarm: str, robots: int, security: dict | None = None, endpoint:
         thread.join(10)
 
 
-def children_of(pid: int) -> set[int]:
-    """Pids of the live (not zombie) processes whose parent is `pid`, from /proc."""
-    children = set()
+def _live_processes() -> Iterator[tuple[int, list[str]]]:
+    """(pid, its /proc stat fields after the command name: state, ppid, pgrp, ...) of every live (not zombie) process."""
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
             fields = stat.read_text().rsplit(")", 1)[1].split()
         except OSError:
             continue  # the process ended while we looked
-        if int(fields[1]) == pid and fields[0] != "Z":
-            children.add(int(stat.parent.name))
-    return children
+        if fields[0] != "Z":
+            yield int(stat.parent.name), fields
+
+
+def children_of(pid: int) -> set[int]:
+    """Pids of the live (not zombie) processes whose parent is `pid`, from /proc."""
+    return {child for child, fields in _live_processes() if int(fields[1]) == pid}
+
+
+def group_members(group: int) -> set[int]:
+    """Pids of the live (not zombie) processes of process group `group`, from /proc."""
+    return {member for member, fields in _live_processes() if int(fields[2]) == group}
 
 
 def wall_time_series(chunks, path: str, component: str) -> list[tuple[float, list]]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import socket
 import threading
 import time
 from contextlib import contextmanager
@@ -195,7 +196,7 @@ def test_loopback_stays_plain_and_tls_options_must_match_the_endpoints(keys):
         check_endpoints(["tls/192.0.2.10:7447", "tcp/127.0.0.1:7447"], Tls(hub_tls.ca, hub_tls.cert, hub_tls.key, mutual=True))
 
 
-def test_a_secure_hub_refuses_tls_files_no_client_would_take(keys, tmp_path):
+def test_a_secure_hub_refuses_tls_files_no_client_would_take(keys, tmp_path, monkeypatch):
     """Each of these hubs would start and then give no client a session, each waiting for the hub with no reason."""
     ca = pki.load(keys.ca / "ca.key", keys.ca / "ca.crt")
     only_there = pki.issue(ca, "hub", 30, server_names=["192.0.2.5"])
@@ -211,7 +212,9 @@ def test_a_secure_hub_refuses_tls_files_no_client_would_take(keys, tmp_path):
     ):
         with pytest.raises(ValueError, match=message):
             hub_security(keys.users, KEYS.swarm, ROBOTS, [endpoint], Tls(ca_file, cert, key))
-    # Only the hub's Zenoh config is built here: nothing binds these addresses.
+    # Only the hub's Zenoh config is built here: nothing binds these addresses (nor opens a session).
+    monkeypatch.setattr(socket.socket, "bind", lambda *args: pytest.fail("a socket was bound"))
+    monkeypatch.setattr(zenoh, "open", lambda *args, **kwargs: pytest.fail("a Zenoh session was opened"))
     hub_security(keys.users, KEYS.swarm, ROBOTS, ["tls/192.0.2.5:7447", "tls/0.0.0.0:7447"], Tls(keys.hub / "ca.crt", tmp_path / "there.crt", keys.hub / "hub.key"))
     hub_security(keys.users, KEYS.swarm, ROBOTS, ["tls/192.0.2.7:7447"], Tls(keys.hub / "ca.crt", keys.hub / "hub.crt", keys.hub / "hub.key"))  # localhost: a name
 

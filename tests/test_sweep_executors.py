@@ -19,7 +19,7 @@ from swarmrt.cli import main
 from swarmrt.experiments.executors import DaskExecutor, LocalExecutor
 from swarmrt.experiments.specs import load_spec
 from swarmrt.experiments.sweep import run_sweep
-from live_harness import wait_for
+from live_harness import group_members, wait_for
 from test_sweep_measures import typo_warning, warnings_in, write_rare_spec
 
 # Every robot logs how many it hears; a robot of the first run to start kills its own worker process
@@ -299,15 +299,4 @@ def test_ctrl_c_stops_a_local_sweep_keeping_its_finished_runs_and_leaves_no_proc
     assert err.strip().splitlines()[-1] == (f"swarmrt sweep spec: interrupted, {done} of 8 runs in {runs}; "
                                             "the same command resumes") and "Traceback" not in err
     assert 1 <= done < 8
-    assert wait_for(lambda: not _group_members(sweep.pid), timeout=20)  # its workers, and a fork server and resource tracker if any
-
-
-def _group_members(group: int) -> list[int]:
-    return [int(pid) for pid in os.listdir("/proc") if pid.isdigit() and _process_group(int(pid)) == group]
-
-
-def _process_group(pid: int) -> int | None:
-    try:
-        return os.getpgid(pid)
-    except ProcessLookupError:
-        return None
+    assert wait_for(lambda: not group_members(sweep.pid), timeout=20)  # its workers, and a fork server and resource tracker if any
