@@ -57,33 +57,32 @@ class LinkModel:
         positions = np.asarray(positions, dtype=float)
         if positions.shape != (self.n_robots, 2):
             raise ValueError(f"positions must have shape ({self.n_robots}, 2), got {positions.shape}")
-        # ndarray's own min and max: np.any's Python wrapper cost more than the rest of a small call.
-        if senders.ndim != 1 or (senders.size and (senders.min() < 0 or senders.max() >= self.n_robots)):
+        # One reduction checks both bounds: seen as unsigned, a negative index is huge.
+        if senders.ndim != 1 or (senders.size and np.maximum.reduce(senders.view(np.uintp)) >= self.n_robots):
             raise ValueError(f"senders must be a 1-D array of indices in [0, {self.n_robots})")
 
         send_times = np.asarray(send_time, dtype=float)
         if send_times.ndim and send_times.shape != senders.shape:
             raise ValueError(f"send_time must be one time or one per sender, got shape {send_times.shape}")
-        slot, receiver = _pairs_in_range(positions[senders], positions, self.config.range)
-        sender = senders[slot]
-        not_self = receiver != sender
-        slot, sender, receiver = slot[not_self], sender[not_self], receiver[not_self]
-
-        delivered = self._rng.random(sender.size) >= self.config.loss
-        slot, sender, receiver = slot[delivered], sender[delivered], receiver[delivered]
-        arrival = (
-            (send_times[slot] if send_times.ndim else send_times)
-            + self.config.latency
-            + self._rng.uniform(0.0, self.config.jitter, sender.size)
-            + self.receive_delay[receiver]
-        )
+        # take: ndarray's fast path for gathering rows, a fraction of fancy indexing's cost on small arrays.
+        slot, receiver = _pairs_in_range(positions.take(senders, axis=0), positions, self.config.range, senders)
+        in_range = slot.size
+        if self.config.loss > 0:  # U[0, 1) >= 0 always: with no loss, every delivery stays
+            delivered = self._rng.random(in_range) >= self.config.loss
+            slot, receiver = slot[delivered], receiver[delivered]
+        else:
+            self._rng.random(in_range)  # drawn all the same, so the stream does not depend on `loss`
+        # In place, in an order that adds the same numbers: (send time + latency) + jitter + delay.
+        arrival = self._rng.uniform(0.0, self.config.jitter, slot.size)
+        arrival += (send_times.take(slot) if send_times.ndim else send_times) + self.config.latency
+        arrival += self.receive_delay.take(receiver)
         return Transmissions(
             slot=slot,
-            sender=sender,
+            sender=senders.take(slot),
             receiver=receiver,
             arrival=arrival,
-            lost=int(delivered.size - sender.size),
-            out_of_range=int(senders.size * (self.n_robots - 1) - delivered.size),
+            lost=in_range - slot.size,
+            out_of_range=senders.size * (self.n_robots - 1) - in_range,
         )
 
     def measure(self, senders: np.ndarray, receivers: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -98,11 +97,14 @@ class LinkModel:
             raise ValueError(f"poses must have shape ({self.n_robots}, 3), got {poses.shape}")
         if senders.shape != receivers.shape or senders.ndim != 1:
             raise ValueError(f"senders and receivers must be 1-D and of equal length, got {senders.shape} and {receivers.shape}")
-        offset = poses[senders, :2] - poses[receivers, :2]
+        receiver_poses = poses.take(receivers, axis=0)
+        offset = poses.take(senders, axis=0) - receiver_poses
         distance = np.hypot(offset[:, 0], offset[:, 1])
-        heading = np.arctan2(offset[:, 1], offset[:, 0]) - poses[receivers, 2]
-        measured_range = np.maximum(distance + self.config.range_noise * self._rng.standard_normal(distance.size), 0.0)
-        measured_bearing = wrap_angle(heading + self.config.bearing_noise * self._rng.standard_normal(heading.size))
+        heading = np.arctan2(offset[:, 1], offset[:, 0]) - receiver_poses[:, 2]
+        # One draw for both noises: the same numbers, in the same order, as two draws of n.
+        noise = self._rng.standard_normal(2 * distance.size)
+        measured_range = np.maximum(distance + self.config.range_noise * noise[:distance.size], 0.0)
+        measured_bearing = wrap_angle(heading + self.config.bearing_noise * noise[distance.size:])
         return measured_range, measured_bearing
 
 
@@ -111,14 +113,17 @@ class LinkModel:
 _DENSE_PAIRS_MAX = 300 * 300
 
 
-def _pairs_in_range(points: np.ndarray, positions: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """(i, j) with |points[i] - positions[j]| <= radius, ordered by i then j."""
+def _pairs_in_range(points: np.ndarray, positions: np.ndarray, radius: float, skip: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(i, j) with |points[i] - positions[j]| <= radius and j != skip[i], ordered by i then j."""
     if len(points) * len(positions) <= _DENSE_PAIRS_MAX:
-        return (cdist(points, positions) <= radius).nonzero()
+        near = cdist(points, positions) <= radius
+        near[np.arange(len(points)), skip] = False
+        return near.nonzero()
     # Single-shot trees: skipping balancing makes the build, the dominant cost, cheaper.
     point_tree = KDTree(points, balanced_tree=False, compact_nodes=False)
     robot_tree = KDTree(positions, balanced_tree=False, compact_nodes=False)
     pairs = point_tree.sparse_distance_matrix(robot_tree, radius, output_type="ndarray")
+    pairs = pairs[pairs["j"] != skip[pairs["i"]]]
     order = np.lexsort((pairs["j"], pairs["i"]))
     return pairs["i"][order], pairs["j"][order]
 

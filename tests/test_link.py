@@ -217,3 +217,21 @@ def test_a_sender_that_is_no_robot_index_is_refused(senders):
 def test_no_senders_is_no_delivery():
     out = make_link(3).transmissions(np.array([], dtype=np.int64), np.zeros((3, 2)), 0.0)
     assert out.receiver.size == 0 and out.lost == 0 and out.out_of_range == 0
+
+
+def test_without_loss_the_loss_draw_is_still_made():
+    # Later jitter and noise draws depend on it: loss 0 draws as any loss that drops nothing does.
+    positions = np.random.default_rng(5).uniform(0, 0.5, (6, 2))
+    none, tiny = make_link(6, seed=2, jitter=0.01), make_link(6, seed=2, jitter=0.01, loss=1e-300)
+    a, b = (link.transmissions(np.arange(6), positions, 0.0) for link in (none, tiny))
+    np.testing.assert_array_equal(a.arrival, b.arrival)
+    assert none._rng.bit_generator.state == tiny._rng.bit_generator.state
+
+
+def test_range_noise_is_drawn_before_bearing_noise():
+    link = make_link(3, seed=4, range_noise=1.0, bearing_noise=1.0)
+    poses = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.0, 4.0, 0.0]])
+    measured_range, measured_bearing = link.measure(np.array([1, 2]), np.array([0, 0]), poses)
+    noise = np.random.default_rng(4).standard_normal(4)  # range noise for both deliveries, then bearing noise
+    np.testing.assert_array_equal(measured_range, np.maximum(np.array([3.0, 4.0]) + noise[:2], 0.0))
+    np.testing.assert_array_equal(measured_bearing, wrap_angle(np.array([0.0, np.pi / 2]) + noise[2:]))
