@@ -54,6 +54,20 @@ def test_wheels_trace_the_exact_arc_whatever_the_time_slicing():
         np.testing.assert_allclose(world.poses()[0], expected, atol=1e-12)
 
 
+
+def test_wheel_step_is_the_sinc_chord_bit_for_bit():
+    # advance computes np.sinc inline; straight (turn 0, sinc's special case) and turning robots.
+    poses = np.array([[0.5, 0.5, 0.3], [0.2, 0.8, -2.0], [0.1, 0.1, 3.0], [0.7, 0.3, 1.0]])
+    wheels = [(0.1, 0.1), (0.05, 0.15), (0.0, 0.0), (-0.2, 0.1)]
+    world = make(poses)
+    run(world, {10 + i: Wheels(*w) for i, w in enumerate(wheels)}, [0.1])
+    left, right = np.array(wheels).T
+    turn = (right - left) / WHEEL_DISTANCE * 0.1
+    chord = (left + right) / 2 * 0.1 * np.sinc(turn / (2 * np.pi))
+    mean_heading = poses[:, 2] + turn / 2
+    expected_xy = poses[:, :2] + np.column_stack((chord * np.cos(mean_heading), chord * np.sin(mean_heading)))
+    np.testing.assert_array_equal(world.poses()[:, :2], expected_xy)
+
 def test_opposite_wheels_turn_in_place():
     world = make([[1.0, 1.0, 0.0]])
     run(world, {10: Wheels(-0.1, 0.1)}, [0.5] * 4)

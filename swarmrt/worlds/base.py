@@ -75,19 +75,21 @@ class CommandTable:
         self.velocity_without_pose = 0
 
     def update(self, commands: Mapping[int, Command], headings: np.ndarray) -> None:
+        # Element by element: assigning a row from a tuple costs more than two scalar stores.
+        drives_wheels, wheels, velocity = self.drives_wheels, self.wheels, self.velocity
         for robot_id, command in commands.items():
             row = self._index.get(robot_id)
             if row is None:
                 raise ValueError(f"commands: unknown robot id {robot_id}")
             if isinstance(command, Wheels):
-                self.drives_wheels[row] = True
-                self.wheels[row] = (command.left, command.right)
+                drives_wheels[row] = True
+                wheels[row, 0], wheels[row, 1] = command.left, command.right
             elif isinstance(command, Velocity) and command.frame == "world" and not self._positioning:
-                self.drives_wheels[row] = True
-                self.wheels[row] = (STOP.left, STOP.right)
+                drives_wheels[row] = True
+                wheels[row, 0], wheels[row, 1] = STOP.left, STOP.right
                 self.velocity_without_pose += 1
             elif isinstance(command, Velocity):
-                self.drives_wheels[row] = False
-                self.velocity[row] = world_velocity(command, float(headings[row]))
+                drives_wheels[row] = False
+                velocity[row, 0], velocity[row, 1] = world_velocity(command, headings[row])
             else:
                 raise ValueError(f"commands[{robot_id}]: expected Wheels or Velocity, got {type(command).__name__}")

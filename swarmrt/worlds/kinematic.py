@@ -19,13 +19,15 @@ from swarmrt.geometry import wrap_angle
 from swarmrt.commands import Command, Sensors
 from swarmrt.worlds.base import CommandTable, checked_layout
 
+_EPS = np.finfo(float).eps  # what np.sinc puts for 0; sin(eps) / eps is exactly 1
+
 
 class KinematicWorld:
     """Kinematic bodies in an optional rectangular arena [0, w] x [0, h]; no collisions, no noise."""
 
     def __init__(self, ids: list[int], initial_poses: np.ndarray, config: Config, rng: np.random.Generator) -> None:
         """`rng` is part of the world contract; the ideal world draws nothing from it."""
-        self.ids, initial_poses, self._index = checked_layout(ids, initial_poses)
+        self.ids, initial_poses, _ = checked_layout(ids, initial_poses)
         self.time = 0.0
         self._max_speed = config.world.max_speed
         self._wheel_distance = config.world.wheel_distance
@@ -33,6 +35,10 @@ class KinematicWorld:
         self._arena = None if config.world.arena == "none" else np.array(config.world.arena, dtype=float)
         self._poses = initial_poses
         self._poses[:, 2] = wrap_angle(self._poses[:, 2])
+        # Views into _poses (never replaced), kept so advance need not slice it each tick.
+        self._xy = self._poses[:, :2]
+        self._heading = self._poses[:, 2]
+        self._pose_rows = dict(zip(self.ids, self._poses))  # id -> its row's view
         self._commands = CommandTable(self.ids, self._positioning)
 
     def apply(self, commands: Mapping[int, Command]) -> None:
@@ -43,38 +49,47 @@ class KinematicWorld:
         """Move every robot on by `dt` seconds under its current command."""
         if dt < 0:
             raise ValueError(f"dt must be >= 0, got {dt}")
-        heading = self._poses[:, 2]
+        heading = self._heading
         wheels = self._commands.drives_wheels
         # Each robot takes one of two motions; a motion nobody takes is not computed (most
         # swarms drive one way), which changes no robot's result.
-        some_wheels = wheels.any()
-        all_wheels = some_wheels and wheels.all()
-        if some_wheels:
-            left, right = self._commands.wheels.T
+        n_wheels = np.count_nonzero(wheels)
+        if n_wheels:
+            wheel_speeds = self._commands.wheels
+            left, right = wheel_speeds[:, 0], wheel_speeds[:, 1]
             forward = (left + right) / 2
             turn = (right - left) / self._wheel_distance * dt
             # Exact arc: the chord has length v dt sinc(turn/2) along the mean heading; sinc keeps
-            # the straight case (turn = 0) on the same formula without dividing by zero.
-            chord = forward * dt * np.sinc(turn / (2 * np.pi))
+            # the straight case (turn = 0) on the same formula without dividing by zero. sinc as
+            # np.sinc computes it (pi x, 0 replaced by eps), without its Python wrapper.
+            arc = turn / (2 * np.pi)
+            arc *= np.pi
+            arc[arc == 0] = _EPS
+            chord = forward * dt
+            chord *= np.sin(arc) / arc
             mean_heading = heading + turn / 2
-            wheel_step = np.column_stack((chord * np.cos(mean_heading), chord * np.sin(mean_heading)))
-        if not all_wheels:
+            wheel_step = np.empty((len(chord), 2))
+            np.cos(mean_heading, out=wheel_step[:, 0])
+            np.sin(mean_heading, out=wheel_step[:, 1])
+            wheel_step *= chord[:, None]
+        if n_wheels < len(wheels):
             velocity = self._commands.velocity
             speed = np.hypot(velocity[:, 0], velocity[:, 1])
             velocity = velocity * np.minimum(1.0, self._max_speed / np.maximum(speed, 1e-300))[:, None]
             velocity_heading = np.where(speed > 0, np.arctan2(velocity[:, 1], velocity[:, 0]), heading)
+            velocity *= dt
 
-        if all_wheels:
-            self._poses[:, :2] += wheel_step
-            self._poses[:, 2] = wrap_angle(heading + turn)
-        elif not some_wheels:
-            self._poses[:, :2] += velocity * dt
-            self._poses[:, 2] = wrap_angle(velocity_heading)
+        if n_wheels == len(wheels):
+            self._xy += wheel_step
+            heading[:] = wrap_angle(heading + turn)
+        elif not n_wheels:
+            self._xy += velocity
+            heading[:] = wrap_angle(velocity_heading)
         else:
-            self._poses[:, :2] += np.where(wheels[:, None], wheel_step, velocity * dt)
-            self._poses[:, 2] = wrap_angle(np.where(wheels, heading + turn, velocity_heading))
+            self._xy += np.where(wheels[:, None], wheel_step, velocity)
+            heading[:] = wrap_angle(np.where(wheels, heading + turn, velocity_heading))
         if self._arena is not None:
-            np.clip(self._poses[:, :2], 0.0, self._arena, out=self._poses[:, :2])
+            self._xy.clip(0.0, self._arena, out=self._xy)  # the method: np.clip's wrapper costs as much again
         self.time += dt
 
     def poses(self) -> np.ndarray:
@@ -83,12 +98,12 @@ class KinematicWorld:
 
     def sensors(self, robot_id: int) -> Sensors:
         """The robot's own pose when the world has positioning, else nothing."""
-        row = self._index.get(robot_id)
-        if row is None:
+        pose = self._pose_rows.get(robot_id)
+        if pose is None:
             raise ValueError(f"robot_id: unknown robot id {robot_id}")
         if not self._positioning:
             return {}
-        return {"pose": tuple(self._poses[row].tolist())}  # Python floats in one call
+        return {"pose": tuple(pose.tolist())}  # Python floats in one call
 
     def metrics(self) -> dict[str, float]:
         """Without positioning {"velocity_without_pose": world-frame velocities executed as STOP
