@@ -271,3 +271,18 @@ def test_panels_follow_the_metrics_the_script_logs():
     assert OTHER_ROBOT_METRICS not in {view.name for view in gossip}  # gossip logs nothing else
     unknown = {view.name for view in _views(build("wall"))}  # a live launcher does not know: every panel
     assert set(ROBOT_METRIC_VIEWS.values()) | {OTHER_ROBOT_METRICS} <= unknown
+
+
+def test_metrics_whose_names_vary_from_step_to_step_keep_their_order(tmp_path):
+    # Rows are buffered per (robot, names): a series spread over several groups is sent in time order,
+    # and a state's changes are found in that order.
+    sink = RerunSink(open_recording("varying", rrd=tmp_path / "v.rrd"), _config(), scene=False)
+    logged = [{"state": "a", "x": 1}, {"state": "b"}, {"state": "b", "x": 2.5}, {"state": "a", "x": True}, {"x": 4}]
+    for step, values in enumerate(logged):
+        sink.metrics(step / RATE, 0, values)
+    sink.close()
+    chunks = defaultdict(list)
+    for chunk in RrdReader(tmp_path / "v.rrd").stream().to_chunks():
+        chunks[chunk.entity_path].append(chunk.to_record_batch().to_pydict() | {"static": chunk.is_static})
+    assert _column(chunks, "/robot_metrics/state/0", "TextLog:text") == [(0, ["a"]), (1, ["b"]), (3, ["a"])]
+    assert _column(chunks, "/robot_metrics/x/0", "Scalars:scalars") == [(0, [1.0]), (2, [2.5]), (3, [1.0]), (4, [4.0])]

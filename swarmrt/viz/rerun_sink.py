@@ -24,11 +24,13 @@ from __future__ import annotations
 import sys
 import time as wallclock
 from collections import defaultdict
+from itertools import repeat
 from pathlib import Path
 from typing import Any, Collection, Mapping, Sequence
 
 import matplotlib
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 
 from swarmrt.config import Config
@@ -59,6 +61,7 @@ SERIES_STYLES = {
     "metrics/packets/dropped_per_s": ("dropped (loss)", (255, 127, 14), 2.0),
     "metrics/packets/rejected_per_s": ("rejected", EPSILON_COLOR, 2.0),
 }
+_STRIP_TYPE = rr.components.LineStrip2DBatch([]).as_arrow_array().type
 
 
 def open_recording(
@@ -90,6 +93,20 @@ def open_recording(
     if name is not None:
         recording.send_recording_name(name)
     return recording
+
+
+def _strips(strips: np.ndarray) -> pa.Array:
+    """Rerun's LineStrip2D array of (M, k, 2) strips of k points each; Rerun's own conversion
+    of an array of strips finds their offsets with a Python loop over the strips."""
+    count, length = strips.shape[:2]
+    points = pa.FixedSizeListArray.from_arrays(np.ascontiguousarray(strips, dtype=np.float32).reshape(-1), type=_STRIP_TYPE.value_type)
+    return pa.ListArray.from_arrays(np.arange(0, (count + 1) * length, length, dtype=np.int32), points, type=_STRIP_TYPE)
+
+
+def _column(values: tuple) -> np.ndarray:
+    """One metric's values as floats, or as objects if any is a string (a state), kept as they are."""
+    array = np.array(values)  # C-level; a string among them would turn every value into a string
+    return array.astype(float) if array.dtype.kind in "biuf" else np.array(values, dtype=object)
 
 
 def _event_level(text: str) -> str:
@@ -138,10 +155,9 @@ class RerunSink:
         self._ids: list[int] | None = None
         self._row_of = np.empty(0, dtype=np.int64)  # robot id -> row in the frame's poses
         self._frames: list[tuple[float, np.ndarray, list, np.ndarray]] = []  # time, poses, command rows, links
-        self._scalars: defaultdict[str, list[tuple[float, float]]] = defaultdict(list)
-        self._texts: defaultdict[str, list[tuple[float, str]]] = defaultdict(list)
+        # (robot, its metrics' names) -> rows of (time, *values): one append per call, split into series when sent.
+        self._metric_rows: defaultdict[tuple[int | None, tuple[str, ...]], list[tuple]] = defaultdict(list)
         self._last_text: dict[str, str] = {}
-        self._paths: dict[tuple[int | None, str], str] = {}
         self._styled: set[str] = set()
         self._flush_due: float | None = None
         self._flushed_at = wallclock.monotonic()
@@ -160,22 +176,7 @@ class RerunSink:
         self._maybe_flush(frame.time)
 
     def metrics(self, time: float, robot: int | None, values: Mapping[str, Any]) -> None:
-        paths = self._paths
-        for name, value in values.items():
-            path = paths.get((robot, name))
-            if path is None:
-                path = paths[(robot, name)] = f"metrics/{name}" if robot is None else f"robot_metrics/{name}/{robot}"
-                if not isinstance(value, str):
-                    self._style_series(path, robot, name)
-            if isinstance(value, str):
-                if self._last_text.get(path) != value:  # a state: log its changes only
-                    self._last_text[path] = value
-                    self._texts[path].append((time, value))
-            else:
-                self._scalars[path].append((time, float(value)))
-        if robot is None and self.epsilon is not None and "lambda2" in values:
-            self._style_series("metrics/epsilon", None, "epsilon")
-            self._scalars["metrics/epsilon"].append((time, self.epsilon))
+        self._metric_rows[robot, tuple(values)].append((time, *values.values()))
         self._maybe_flush(time)
 
     def _style_series(self, path: str, robot: int | None, name: str) -> None:
@@ -216,20 +217,47 @@ class RerunSink:
     def flush(self) -> None:
         """Send every buffered row now."""
         self._flush_frames()
-        # Most series share their times (every robot logs every step): build each index once.
-        indexes: dict[tuple[float, ...], list[rr.TimeColumn]] = {}
-        for path, rows in self._scalars.items():
-            if rows:
-                times, values = zip(*rows)
-                index = indexes.get(times) or indexes.setdefault(times, self._indexes(times))
-                self.recording.send_columns(path, index, rr.Scalars.columns(scalars=values))
-        for path, rows in self._texts.items():
-            if rows:
-                times, texts = zip(*rows)
-                index = indexes.get(times) or indexes.setdefault(times, self._indexes(times))
-                self.recording.send_columns(path, index, rr.TextLog.columns(text=texts))
-        self._scalars.clear()
-        self._texts.clear()
+        for (robot, name), (times, values) in self._series().items():
+            path = f"metrics/{name}" if robot is None else f"robot_metrics/{name}/{robot}"
+            is_text = np.zeros(len(values), bool)
+            if values.dtype == object:  # some are strings (`_column`)
+                is_text = np.fromiter(map(isinstance, values, repeat(str)), bool, len(values))
+            if not is_text.all():
+                self._style_series(path, robot, name)
+                numbers = values[~is_text].astype(float)
+                self.recording.send_columns(path, self._indexes(times[~is_text]), rr.Scalars.columns(scalars=numbers))
+            if is_text.any():
+                self._send_changes(path, times[is_text], values[is_text])
+
+    def _series(self) -> dict[tuple[int | None, str], tuple[np.ndarray, np.ndarray]]:
+        """The buffered metrics by (robot, name): (times, values as `_column` makes them), in time order."""
+        parts: defaultdict[tuple[int | None, str], list[tuple[np.ndarray, np.ndarray]]] = defaultdict(list)
+        for (robot, names), rows in self._metric_rows.items():
+            times, *columns = zip(*rows)
+            times = np.array(times, dtype=float)
+            for name, column in zip(names, columns):
+                parts[robot, name].append((times, _column(column)))
+            if robot is None and self.epsilon is not None and "lambda2" in names:
+                parts[None, "epsilon"].append((times, np.full(len(times), self.epsilon)))
+        self._metric_rows.clear()
+        series = {}
+        for key, chunks in parts.items():
+            # Several chunks: a robot that logged different names in different steps is in several groups.
+            times, values = (np.concatenate(column) for column in zip(*chunks))
+            order = np.argsort(times, kind="stable")
+            series[key] = times[order], values[order]
+        return series
+
+    def _send_changes(self, path: str, times: np.ndarray, texts: np.ndarray) -> None:
+        """A string metric is a state: only its changes are logged."""
+        changes = []
+        for time, text in zip(times, texts):
+            if self._last_text.get(path) != text:
+                self._last_text[path] = text
+                changes.append((time, text))
+        if changes:
+            times, texts = zip(*changes)
+            self.recording.send_columns(path, self._indexes(times), rr.TextLog.columns(text=texts))
 
     def _maybe_flush(self, time: float) -> None:
         if self._flush_due is None:
@@ -303,8 +331,9 @@ class RerunSink:
         segments (k, 2, 2), their edge weights (k,), and how many belong to each step."""
         steps, robots = positions.shape[:2]
         step_of = np.repeat(np.arange(steps), [len(step) for step in links])
-        pairs = np.sort(self._row_of[np.concatenate(links)], axis=1)
-        unique = np.unique((step_of * robots + pairs[:, 0]) * robots + pairs[:, 1])
+        senders, receivers = self._row_of[np.concatenate(links)].T
+        keys = np.sort((step_of * robots + np.minimum(senders, receivers)) * robots + np.maximum(senders, receivers))
+        unique = keys[np.diff(keys, prepend=-1) != 0]  # a sort's runs: ~5x faster than np.unique's hashing here
         step, first, second = unique // (robots * robots), unique // robots % robots, unique % robots
         segments = np.stack((positions[step, first], positions[step, second]), axis=1)
         distances = np.linalg.norm(segments[:, 1] - segments[:, 0], axis=1)
@@ -327,9 +356,9 @@ class RerunSink:
         send("world/labels", indexes, rr.Points2D.columns(positions=positions - (0.0, LABEL_BELOW)).partition(robots))
         send("world/robots/heading", indexes, rr.Arrows2D.columns(origins=positions, vectors=headings).partition(robots))
         send("world/commands", indexes, rr.Arrows2D.columns(origins=positions, vectors=velocities).partition(robots))
-        send("world/trails", indexes, rr.LineStrips2D.columns(strips=self._trails(track[:, :, :2])).partition(robots))
+        send("world/trails", indexes, rr.LineStrips2D.columns(strips=_strips(self._trails(track[:, :, :2]))).partition(robots))
         if self.sensing_radius is not None:
             send("world/sensing", indexes, rr.Ellipses2D.columns(centers=positions).partition(robots))
         segments, weights, per_step = self._links(track[:, :, :2], links)
         colors = _EDGE_COLORMAP(weights, bytes=True)
-        send("world/links", indexes, rr.LineStrips2D.columns(strips=segments, colors=colors).partition(per_step))
+        send("world/links", indexes, rr.LineStrips2D.columns(strips=_strips(segments), colors=colors).partition(per_step))
