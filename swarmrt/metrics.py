@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from scipy.spatial.distance import cdist, pdist
 
@@ -33,7 +35,8 @@ class SwarmMetrics:
         moved = 0.0
         if self._previous is not None:
             step = positions - self._previous
-            moved = float(np.sqrt(np.add.reduce(step * step, axis=1)).mean())  # np.linalg.norm(step, axis=1)'s floats
+            # np.linalg.norm(step, axis=1)'s floats, averaged as ndarray.mean does (sum / n) without its Python wrapper.
+            moved = float(np.add.reduce(np.sqrt(np.add.reduce(step * step, axis=1))) / len(step))
         self._previous = positions.copy()
         gaps = self._gaps(positions)  # once, for both lambda2 and the closest pair
         values = {
@@ -51,4 +54,13 @@ class SwarmMetrics:
         n = len(positions)
         if n > _CDIST_MAX_N:
             return pdist(positions)
-        return cdist(positions, positions)[pair_indices(n)]
+        return cdist(positions, positions).take(_upper_flat(n))
+
+
+@lru_cache(maxsize=64)
+def _upper_flat(n: int) -> np.ndarray:
+    """The flat indices of pair_indices(n) in an (n, n) matrix: take() is cheaper than indexing by (i, j)."""
+    i, j = pair_indices(n)
+    flat = i * n + j
+    flat.flags.writeable = False
+    return flat

@@ -180,12 +180,29 @@ def test_the_swarm_metric_is_the_checked_chain_to_the_last_bit():
             assert pair_lambda2(distances, 0.8) == fiedler_value(squareform(edge_weights(distances, 0.8)))
     with pytest.raises(ValueError, match="R must be"):
         pair_lambda2(np.ones(3), 0.0)
+    with pytest.raises(ValueError, match="pairs"):
+        pair_lambda2(np.ones(44), 0.8)
     metrics = SwarmMetrics(validate({"run": {"robots": 10}}))
     before, after = rng.uniform(0.0, 2.0, size=(2, 10, 3))
     metrics(before)
     values = metrics(after)
     assert values["mean_speed"] == float(np.linalg.norm(after[:, :2] - before[:, :2], axis=1).mean()) * 10.0
     assert values["lambda2"] == fiedler_value(edge_weights(squareform(pdist(after[:, :2])), 1.0))
+
+
+def test_the_swarm_metrics_are_the_plain_numpy_values_to_the_last_bit():
+    # SwarmMetrics picks its pair distances from cdist's matrix for few robots and averages without
+    # ndarray.mean: neither may move a recorded metric by a bit, on either side of the cdist limit.
+    rng = np.random.default_rng(19)
+    for n in [2, 3, 10, 50, 51, 120]:
+        metrics = SwarmMetrics(validate({"run": {"robots": n}}))
+        before, after = rng.uniform(0.0, 0.6 * np.sqrt(n), size=(2, n, 3))
+        metrics(before)
+        values = metrics(after)
+        distances = pdist(after[:, :2])
+        assert values["min_distance"] == float(distances.min())
+        assert values["mean_speed"] == float(np.linalg.norm(after[:, :2] - before[:, :2], axis=1).mean()) * 10.0
+        assert values["lambda2"] == fiedler_value(squareform(edge_weights(distances, 1.0)))
 
 
 def test_sparse_method_on_disconnected_graph():

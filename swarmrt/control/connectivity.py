@@ -6,6 +6,7 @@ Notation follows docs/method.md: edge weight a_ij = exp((R^2 - d_ij^2)^2 / sigma
 
 from __future__ import annotations
 
+import math
 from functools import cache, lru_cache
 from typing import Literal
 
@@ -60,7 +61,8 @@ def edge_weights(distances: np.ndarray, R: float) -> np.ndarray:
 
 def _weights(distances: np.ndarray, R: float) -> np.ndarray:
     """edge_weights without its checks: float distances, all >= 0 or np.inf, and a valid R."""
-    weights = np.zeros_like(distances)
+    weights = np.empty_like(distances)  # np.zeros_like (same memory order) without its Python wrapper
+    weights.fill(0.0)
     linked = distances <= R
     # Only linked entries go through exp: far pairs would overflow it for nothing.
     weights[linked] = np.expm1((R * R - distances[linked] ** 2) ** 2 / _sigma(R))
@@ -178,6 +180,9 @@ def fiedler_value(weights: np.ndarray) -> float:
     return max(float(values[0]), 0.0)
 
 
+_ZERO = np.zeros(1)
+
+
 def pair_lambda2(pair_distances: np.ndarray, R: float) -> float:
     """lambda2 of the swarm whose pair distances (pdist's order, finite, >= 0) are given:
     `fiedler_value(squareform(edge_weights(pair_distances, R)))` bit for bit.
@@ -186,22 +191,32 @@ def pair_lambda2(pair_distances: np.ndarray, R: float) -> float:
     more than the eigensolve, so the same operations run here without them.
     """
     pair_distances = np.asarray(pair_distances, dtype=float)
-    n = int(round((1 + np.sqrt(1 + 8 * len(pair_distances))) / 2))
+    n = (1 + math.isqrt(1 + 8 * len(pair_distances))) // 2
+    if n * (n - 1) // 2 != len(pair_distances):
+        raise ValueError(f"pair_distances must hold n (n - 1) / 2 pairs, got {len(pair_distances)}")
     if n == 1:
         return 0.0
     if n > 3 and n >= SPARSE_EIGEN_MIN_N:
         return fiedler_value(squareform(edge_weights(pair_distances, R)))
     _check_radius(R)
-    pairs = _weights(pair_distances, R)
-    i, j = pair_indices(n)
-    weights = np.zeros((n, n))
-    weights[i, j] = pairs
-    weights[j, i] = pairs
+    # One take puts each pair's weight at (i, j) and (j, i) and the appended 0 on the diagonal.
+    weights = np.concatenate((_weights(pair_distances, R), _ZERO)).take(_pair_spread(n))
     L = -weights
     # laplacian() subtracts the zero diagonal from the row sums: the same floats.
     L.flat[::n + 1] = weights.sum(axis=1)
     values, _ = _dense_eigenpairs(L, 1, 1, vectors=False)
     return max(float(values[0]), 0.0)
+
+
+@lru_cache(maxsize=16)
+def _pair_spread(n: int) -> np.ndarray:
+    """The (n, n) index that takes a vector of the n (n - 1) / 2 pair values (pdist's order)
+    followed by one 0 to squareform's symmetric matrix; read-only, once per n."""
+    i, j = pair_indices(n)
+    spread = np.full((n, n), len(i))
+    spread[i, j] = spread[j, i] = np.arange(len(i))
+    spread.flags.writeable = False
+    return spread
 
 
 def eigen_cluster(weights: np.ndarray, gap: float, max_count: int = 3) -> tuple[np.ndarray, np.ndarray]:
