@@ -22,8 +22,10 @@ class ConfigError(Exception):
 
 # What every config section of swarmrt is (run configs, hub profiles, robots files, [mocap]):
 # an unknown key is an error, no value is converted to another type (TOML's `true` is not a
-# loss of 1.0, "7" is not a seed; an int where a float goes is fine), and a loaded config is frozen.
-SECTION = ConfigDict(extra="forbid", frozen=True, strict=True)
+# loss of 1.0, "7" is not a seed; an int where a float goes is fine), no number is inf or nan (TOML
+# has both; in a setting they are a slip that would fail mid-run, as an infinite jitter fails the
+# first send), and a loaded config is frozen.
+SECTION = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 class _Section(BaseModel):

@@ -27,10 +27,11 @@ HEADER = """# Configuration
 descriptions in swarmrt/config.py, not this file (tests/test_config_doc.py checks it). -->
 
 A run reads one TOML file (`--config FILE`, or a built-in name such as `demo`) whose
-sections are below; every key is optional and an unknown or ill-typed key is an error
-naming the file and the key (exit status 2). `--set key=value` overrides one key
-(`--set link.loss=0.1`, `--set world.arena=[3,3]`), and `--robots`, `--duration`,
-`--seed` are short for `run.robots`, `run.duration`, `run.seed`.
+sections are below; every key is optional and an unknown or ill-typed key, or a number
+that is inf or nan, is an error naming the file and the key (exit status 2).
+`--set key=value` overrides one key (`--set link.loss=0.1`, `--set world.arena=[3,3]`),
+and `--robots`, `--duration`, `--seed` are short for `run.robots`, `run.duration`,
+`run.seed`.
 """
 
 _BOUNDS = {Gt: ("gt", ">"), Ge: ("ge", "≥"), Lt: ("lt", "<"), Le: ("le", "≤")}

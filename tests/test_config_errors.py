@@ -1,4 +1,4 @@
-"""A bad obstacle is named by its own key, for the obstacle type it says it is."""
+"""A bad setting is named by its own key: an obstacle by its type's keys, a number that is not finite."""
 
 from __future__ import annotations
 
@@ -30,3 +30,11 @@ def test_good_obstacles_and_a_bad_world_kind_are_as_before() -> None:
     assert [o.type for o in world.obstacles] == ["circle", "rect"]
     with pytest.raises(ConfigError, match=r"`world.kind`: must be one of 'kinematic', 'pymunk', got 'mujoco'$"):
         load_config(None, ["world.kind=mujoco"])
+
+
+@pytest.mark.parametrize("setting", ["link.jitter=inf", "run.rate=nan", "world.max_speed=-inf", "link.delay=inf"])
+def test_an_infinite_or_nan_number_is_refused_by_its_key(setting: str) -> None:
+    # TOML writes inf and nan; an infinite jitter used to pass and fail the run's first send.
+    key = setting.partition("=")[0]
+    with pytest.raises(ConfigError, match=rf"^--set: `{key}`: Input should be a finite number$"):
+        load_config(None, [setting])
