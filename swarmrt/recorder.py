@@ -12,7 +12,7 @@ import csv
 import json
 import sys
 from dataclasses import dataclass
-from itertools import repeat
+from operator import itemgetter
 from pathlib import Path
 from typing import Any, Mapping, Protocol, TextIO
 
@@ -116,7 +116,9 @@ class Recorder:
         self._printed: dict[str, str] = {}  # a multi-line event's text (a traceback) -> who it was printed for first
 
     def metrics(self, time: float, robot: int | None, values: Mapping[str, Any]) -> None:
-        self.rows.extend(zip(repeat(time), repeat(robot), values, values.values()))  # the rows built at C level
+        append = self.rows.append
+        for name, value in values.items():  # for a few values, faster than extend(zip(repeat(time), ...))
+            append((time, robot, name, value))
         for sink in self.sinks:
             sink.metrics(time, robot, values)
 
@@ -153,6 +155,14 @@ class Recorder:
         with open(out / "metrics.csv", "w", newline="") as handle:
             writer = csv.writer(handle)
             writer.writerow(["time", "robot", "name", "value"])
-            for time, robot, name, value in self.rows:
-                writer.writerow([repr(time), "" if robot is None else robot, name, repr(value) if isinstance(value, float) else value])
+            # The csv module writes a float as repr() and None as "": rows of these types need no converting.
+            times, values = set(map(type, map(itemgetter(0), self.rows))), set(map(type, map(itemgetter(3), self.rows)))
+            as_they_are = times <= {float, int} and values <= {float, int, bool, str}
+            writer.writerows(self.rows if as_they_are else map(_csv_row, self.rows))
         (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+
+
+def _csv_row(row: tuple[float, int | None, str, Any]) -> tuple[str, int | str, str, Any]:
+    """A row as metrics.csv has it: times and float values as repr() (a numpy float64 as "np.float64(0.5)"), no robot as ""."""
+    time, robot, name, value = row
+    return repr(time), "" if robot is None else robot, name, repr(value) if isinstance(value, float) else value
