@@ -62,6 +62,7 @@ SERIES_STYLES = {
     "metrics/packets/rejected_per_s": ("rejected", EPSILON_COLOR, 2.0),
 }
 _STRIP_TYPE = rr.components.LineStrip2DBatch([]).as_arrow_array().type
+_SCALARS = rr.Scalars.descriptor_scalars()
 
 
 def open_recording(
@@ -217,17 +218,18 @@ class RerunSink:
     def flush(self) -> None:
         """Send every buffered row now."""
         self._flush_frames()
+        indexes: dict[bytes, list[rr.TimeColumn]] = {}  # most series share their times (every robot logs every step)
         for (robot, name), (times, values) in self._series().items():
             path = f"metrics/{name}" if robot is None else f"robot_metrics/{name}/{robot}"
-            is_text = np.zeros(len(values), bool)
-            if values.dtype == object:  # some are strings (`_column`)
+            if values.dtype == object:  # some are strings (`_column`): a state, logged where it changes
                 is_text = np.fromiter(map(isinstance, values, repeat(str)), bool, len(values))
-            if not is_text.all():
-                self._style_series(path, robot, name)
-                numbers = values[~is_text].astype(float)
-                self.recording.send_columns(path, self._indexes(times[~is_text]), rr.Scalars.columns(scalars=numbers))
-            if is_text.any():
                 self._send_changes(path, times[is_text], values[is_text])
+                times, values = times[~is_text], values[~is_text].astype(float)
+            if len(values):
+                self._style_series(path, robot, name)
+                index = indexes.get(key := times.tobytes()) or indexes.setdefault(key, self._indexes(times))
+                # A ComponentColumn of its own: Scalars.columns() costs ~40 us of Python per series.
+                self.recording.send_columns(path, index, [rr.ComponentColumn(_SCALARS, rr.components.ScalarBatch(values))])
 
     def _series(self) -> dict[tuple[int | None, str], tuple[np.ndarray, np.ndarray]]:
         """The buffered metrics by (robot, name): (times, values as `_column` makes them), in time order."""
