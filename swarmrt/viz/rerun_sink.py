@@ -106,7 +106,7 @@ def _strips(strips: np.ndarray) -> pa.Array:
 
 def _column(values: tuple) -> np.ndarray:
     """One metric's values as floats, or as objects if any is a string (a state), kept as they are."""
-    array = np.array(values)  # C-level; a string among them would turn every value into a string
+    array = np.array(values)  # in C; with a string among them, numpy would make every value a string
     return array.astype(float) if array.dtype.kind in "biuf" else np.array(values, dtype=object)
 
 
