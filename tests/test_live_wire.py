@@ -104,3 +104,12 @@ def test_a_delivery_batch_carries_how_many_deliveries_the_hub_sent_before_it():
     for count in (-1, True, 1.5, None):
         with pytest.raises(wire.BadPayload):
             wire.decode_delivery_batch(msgpack.packb((count, [])), 0.0)
+
+
+def test_a_report_row_holds_only_what_robot_log_takes():
+    good = wire.Report([(0.5, {"known": 3, "age": 0.25, "mode": "explore", "ok": True})], {"steps": 5})
+    assert wire.decode_report(wire.encode_report(good)) == good
+    # Anything else would reach metrics.csv and the Rerun sink (which sends values in bulk, at its next flush).
+    for bad in [{"known": [1, 2]}, {"known": None}, {"known": {"a": 1}}, {"": 1}, {3: 1}, {"known": b"\x00"}]:
+        with pytest.raises(wire.BadPayload):
+            wire.decode_report(msgpack.packb({"rows": [[0.5, bad]], "status": {}}, use_bin_type=True))

@@ -169,8 +169,10 @@ def decode_report(data: bytes) -> Report:
         raise BadPayload('a report is {"rows": [...], "status": {...}}')
     rows = []
     for row in raw["rows"]:
-        if not (isinstance(row, list) and len(row) == 2 and _finite(row[0]) and isinstance(row[1], dict)):
-            raise BadPayload("a report row is [time, {name: value}]")
+        # The values are what robot.log takes: a remote robot's odd one must not reach the recorder's files or sinks.
+        if not (isinstance(row, list) and len(row) == 2 and _finite(row[0]) and isinstance(row[1], dict)
+                and all(isinstance(name, str) and name and isinstance(value, int | float | str) for name, value in row[1].items())):
+            raise BadPayload("a report row is [time, {name: number or str}]")
         rows.append((float(row[0]), row[1]))
     return Report(rows, raw["status"])
 
