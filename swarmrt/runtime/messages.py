@@ -171,17 +171,20 @@ def encode_message(message: Message) -> bytes:
     return packer.pack((KIND_OF[type(message)], *message))
 
 
+_PACKET_PREFIX = packer.pack_array_header(5) + packer.pack(VERSION)  # the same in every packet: packed once
+
+
 def encode_packet(sender: int, seq: int, send_time: float, encoded_messages: list[bytes]) -> bytes:
     """Assemble a packet from already-encoded messages (each message is encoded once, when queued)."""
-    header = (
-        packer.pack_array_header(5)
-        + packer.pack(VERSION)
-        + packer.pack(sender)
-        + packer.pack(seq)
-        + packer.pack(float(send_time))
+    pack = packer.pack
+    return (
+        _PACKET_PREFIX
+        + pack(sender)
+        + pack(seq)
+        + pack(float(send_time))
         + packer.pack_array_header(len(encoded_messages))
+        + b"".join(encoded_messages)
     )
-    return header + b"".join(encoded_messages)
 
 
 # Timestamps above this are refused at decoding: a robot must always be able to send ts + 1.

@@ -7,6 +7,8 @@ from typing import Any, Callable, Iterator, NamedTuple
 from swarmrt.runtime.host import Host, check_callable
 from swarmrt.runtime.messages import Broadcast, freeze
 
+_new_tuple = tuple.__new__  # a named tuple from a tuple of exactly its fields
+
 
 class Neighbor(NamedTuple):
     id: int
@@ -75,28 +77,24 @@ class Neighbors(NeighborSet):
 
     def __init__(self, host: Host) -> None:
         super().__init__({}, host)
-        self._listeners: dict[str, Callable[[str, Any, int], None]] = {}
+        # topic -> function(topic, value, sender); read by the runtime's receive loop, which calls them
+        self.listeners: dict[str, Callable[[str, Any, int], None]] = {}
 
     def broadcast(self, topic: str, value: Any) -> None:
         """Send (topic, value) to every robot in range; raises if it can never fit in a packet."""
         if not isinstance(topic, str):
             raise TypeError(f"broadcast topic must be a str, got {type(topic).__name__}")
-        self._host.send(Broadcast(str(topic), freeze(value)))  # queued as every receiver will decode it
+        self._host.send(_new_tuple(Broadcast, (str(topic), freeze(value))))  # queued as every receiver will decode it
 
     def listen(self, topic: str, function: Callable[[str, Any, int], None]) -> None:
         """Call function(topic, value, sender_id) for each broadcast on `topic` received from now on."""
         if not isinstance(topic, str):
             raise TypeError(f"listen: a topic is a str, as broadcast sends it; got {type(topic).__name__}")
         check_callable("listen", function)
-        self._listeners[topic] = function
+        self.listeners[topic] = function
 
     def ignore(self, topic: str) -> None:
-        self._listeners.pop(topic, None)
+        self.listeners.pop(topic, None)
 
     def rebuild(self, table: dict[int, Neighbor]) -> None:
         self._table = table
-
-    def deliver(self, message: Broadcast, sender: int) -> None:
-        listener = self._listeners.get(message.topic)
-        if listener is not None:
-            listener(message.topic, message.value, sender)

@@ -146,7 +146,7 @@ class Outbox:
                 puts = _put_runs(len(messages) - len(items), items)
             if lane:
                 break  # strict priority: a waiting message is not overtaken by a lower lane
-        self.sent = Packet(sender, seq, float(send_time), tuple(messages), tuple(chosen), puts)
+        self.sent = _new_tuple(Packet, (sender, seq, float(send_time), tuple(messages), tuple(chosen), puts))
         return encode_packet(sender, seq, send_time, chosen)
 
 

@@ -203,49 +203,53 @@ class RobotRuntime:
     def _process(self, inbox: Iterable[Delivery]) -> None:
         accepted: list[tuple[int, Packet]] = []
         table: dict[int, Neighbor] = {}
-        for delivery in inbox:
-            packet = delivery.packet
+        for sender, distance, azimuth, _sent, _arrival, packet in inbox:
             if not isinstance(packet, Packet):
                 try:
                     packet = decode_packet(packet, lazy=True)  # builds only the PUTs this robot stores
                 except MalformedPacket:
                     self.stats["packets_malformed"] += 1
                     continue
-            if packet.sender != delivery.sender:
+            if packet.sender != sender:
                 self.stats["packets_malformed"] += 1  # a robot may only speak as itself
                 continue
-            table[delivery.sender] = _new_tuple(Neighbor, delivery[:3])  # (sender, distance, azimuth)
-            accepted.append((delivery.sender, packet))
+            table[sender] = _new_tuple(Neighbor, (sender, distance, azimuth))
+            accepted.append((sender, packet))
         self.neighbors.rebuild(table)
+        stigmergies = self.stigmergies
         messages_received = 0
-        for sender, packet in accepted:
-            messages = packet.messages
-            messages_received += len(messages)
-            encoded = packet.encoded or _NOT_ENCODED * len(messages)
-            if packet.puts is None:
-                self._receive(sender, messages, encoded, 0, len(messages))
-                continue
+        for sender, (_sender, _seq, _time, messages, encoded, puts) in accepted:
+            count = len(messages)
+            messages_received += count
+            encoded = encoded or _NOT_ENCODED * count
             done = 0
-            for run in packet.puts:
-                if done < run.start:
-                    self._receive(sender, messages, encoded, done, run.start)
-                stigmergy = self.stigmergies.get(run.vid)
+            for run in puts or ():
+                vid, start, keys = run[0], run[1], run[2]
+                if done < start:
+                    self._receive(sender, messages, encoded, done, start)
+                stigmergy = stigmergies.get(vid)
                 if stigmergy is None:
-                    stigmergy = self.stigmergy(run.vid)
+                    stigmergy = self.stigmergy(vid)
                 stigmergy.receive_run(run, messages, encoded)
-                done = run.start + len(run.keys)
-            if done < len(messages):
-                self._receive(sender, messages, encoded, done, len(messages))
+                done = start + len(keys)
+            if done < count:
+                self._receive(sender, messages, encoded, done, count)
         self.stats["packets_received"] += len(accepted)
         self.stats["messages_received"] += messages_received
 
     def _receive(self, sender: int, messages: tuple[Message, ...], encoded: Sequence[bytes | None], start: int, stop: int) -> None:
         """Handle messages[start:stop] of one packet from `sender`, one by one, in order."""
         stigmergies = self.stigmergies
+        listeners = self.neighbors.listeners
         for i in range(start, stop):
             message = messages[i]
             kind = type(message)
-            if kind is StigPut:
+            if kind is Broadcast:  # the most common one here: PUTs mostly come in runs (_process)
+                topic, value = message
+                listener = listeners.get(topic)
+                if listener is not None:
+                    listener(topic, value, sender)
+            elif kind is StigPut:
                 vid, key, _value, timestamp, writer, _origin_time = message
                 stigmergy = stigmergies.get(vid)
                 if stigmergy is None:
@@ -260,8 +264,6 @@ class RobotRuntime:
                 if stigmergy is None:
                     stigmergy = self.stigmergy(message.vid)
                 stigmergy.receive_query(message)
-            elif kind is Broadcast:
-                self.neighbors.deliver(message, sender)
             else:
                 self.swarms.receive(message, sender)
 
@@ -277,7 +279,8 @@ def _own_tables(value: Any) -> Any:
 
 
 def _finite(name: str, value: float) -> float:
-    if not isinstance(value, numbers.Real) or isinstance(value, bool):  # "0.1" and True are not speeds
+    # "0.1" and True are not speeds. A float (numpy's too) passes first: numbers.Real costs more than the rest of the call.
+    if not isinstance(value, float) and (not isinstance(value, numbers.Real) or isinstance(value, bool)):
         raise TypeError(f"{name} must be a number, got {type(value).__name__} {value!r}")
     number = float(value)
     if not math.isfinite(number):

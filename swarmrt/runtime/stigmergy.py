@@ -126,7 +126,7 @@ class VirtualStigmergy:
         # Capped so no robot ever sends a timestamp its peers would refuse; at the cap, writes tie and
         # the conflict rule decides (only a hostile PUT can bring a key there).
         timestamp = 1 if current is None else min(current.timestamp + 1, MAX_TIMESTAMP)
-        entry = Entry(freeze(value), timestamp, self._host.id, self._host.time)
+        entry = _new_tuple(Entry, (freeze(value), timestamp, self._host.id, self._host.time))
         self._send_put(key, entry)
         self._store(key, entry, current)
 
@@ -247,7 +247,7 @@ class VirtualStigmergy:
     # -- internals ------------------------------------------------------------
 
     def _send_put(self, key: int | str, entry: Entry, best_effort: bool = False) -> None:
-        self._host.send(StigPut(self.vid, key, *entry), replaces=(self.vid, key), best_effort=best_effort, entry=entry)
+        self._host.send(_new_tuple(StigPut, (self.vid, key, *entry)), replaces=(self.vid, key), best_effort=best_effort, entry=entry)
 
     def _store(self, key: int | str, entry: Entry, replaced: Entry | None) -> None:
         """Set key's entry (replacing `replaced`, the current one or None) and keep the present-key count."""
