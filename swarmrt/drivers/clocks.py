@@ -58,6 +58,8 @@ class RobotClocks:
 
     def grid_index(self, robots: np.ndarray | int, k: np.ndarray | int) -> np.ndarray:
         """The grid step (of 1 / (rate G) s) at which each of `robots` takes its k-th step."""
+        if self.grid == 1:  # aligned: step k is grid point k
+            return np.array(k, dtype=np.int64)
         exact = (np.asarray(k, dtype=np.int64) * self.grid + self.phase_steps[robots]) / self.speed[robots]
         # Without drift the division is by 1.0 and exact; with it, the step goes to the nearest grid point.
         return np.rint(exact).astype(np.int64)

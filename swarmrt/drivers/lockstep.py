@@ -163,8 +163,8 @@ class LockstepSim:
         now = point / (self.config.run.rate * self.clocks.grid)
         poses = world.poses()
         due = self._due(point, poses)
-        links = np.column_stack((due[1], due[0]))
-        self._links.append(links)
+        if self.recorder.sinks:  # only a sink draws them
+            self._links.append(np.column_stack((due[1], due[0])))
         stepping = np.flatnonzero(self._next_at == point)
         steps = self._next_k[stepping].tolist()
         times = list(map(self.clocks.clock, stepping.tolist(), steps))
@@ -187,7 +187,7 @@ class LockstepSim:
             return
         frame = None
         if self.recorder.sinks:
-            links = np.concatenate(self._links) if len(self._links) > 1 else links
+            links = np.concatenate(self._links) if len(self._links) > 1 else self._links[0]
             frame = Frame(self.step_index, now, self.ids, poses, links, dict(self._commands))
         self._links = []
         rate = self.config.run.rate
@@ -330,8 +330,8 @@ class LockstepSim:
         senders = np.concatenate(pending.senders)
         receivers = np.concatenate(pending.receivers)
         arrivals = np.concatenate(pending.arrivals)
-        sent = np.concatenate([np.full(len(s), t) for s, t in zip(pending.senders, pending.sent)])
-        packets = [p for chunk in pending.packets for p in chunk]
+        sent = np.repeat(pending.sent, list(map(len, pending.senders)))
+        packets = pending.packets[0] if len(pending.packets) == 1 else [p for chunk in pending.packets for p in chunk]
         distances, azimuths = self.link.measure(senders, receivers, poses)
         order = np.lexsort((arrivals, receivers))  # each inbox in arrival order
         self.counters["delivered"] += len(order)
