@@ -27,6 +27,9 @@ from swarmrt.runtime import speedups
 put_lane = speedups.bind(__name__, "put_lane", None)
 message_bytes = speedups.bind(__name__, "message_bytes", None)
 
+# Builds a named tuple from a tuple of exactly its fields, skipping the keyword-argument machinery.
+_new_tuple = tuple.__new__
+
 VERSION = 1
 # Upper bound of a packet's header and message-array prefix (array headers,
 # version, sender, seq, float64 send time); the rest of the budget is messages.
@@ -120,7 +123,7 @@ class PutRun(NamedTuple):
 def put_runs(start: int, vids: tuple[int, ...] | list[int], keys: tuple, timestamps: tuple, entries: tuple | None) -> tuple[PutRun, ...]:
     """Consecutive PUTs (at `start` of a packet's messages, given column by column) as runs of one stigmergy each."""
     if vids.count(vids[0]) == len(vids):  # the usual case: one stigmergy
-        return (PutRun(vids[0], start, keys, timestamps, entries),)
+        return (_new_tuple(PutRun, (vids[0], start, keys, timestamps, entries)),)
     runs = []
     begin = 0
     for end in range(1, len(vids) + 1):
@@ -231,8 +234,6 @@ def _decode_message(raw: Any) -> Message:
     raise MalformedPacket(f"bad message of kind {kind!r}")
 
 
-# Builds a named tuple from a tuple of exactly its fields, skipping the keyword-argument machinery.
-_new_tuple = tuple.__new__
 _STIG_PUT = int(Kind.STIG_PUT)  # a plain int compares faster than the enum member
 
 _UNPACK_OPTIONS = dict(use_list=False, raw=False, strict_map_key=False, object_hook=MappingProxyType)
@@ -279,7 +280,7 @@ def decode_packet(data: bytes, lazy: bool = False) -> Packet:
     if stop - start < len(messages):
         puts = _decode_messages(messages[:start]) + puts + _decode_messages(messages[stop:])
     encoded = message_bytes(data) if type(data) is bytes else None  # relays go on as they came
-    return Packet(sender, seq, float(send_time), puts, encoded, put_runs(start, vids, keys, timestamps, entries))
+    return _new_tuple(Packet, (sender, seq, float(send_time), puts, encoded, put_runs(start, vids, keys, timestamps, entries)))
 
 
 def _decode_messages(raw_messages: tuple) -> tuple[Message, ...]:

@@ -43,6 +43,7 @@ from swarmrt.commands import STOP, Command, Sensors, Velocity, Wheels
 
 _new_tuple = tuple.__new__  # a named tuple from a tuple of exactly its fields
 _NOT_ENCODED = (None,)
+_LOGGABLE = frozenset({int, float, str, bool})  # what robot.log keeps as it is
 
 
 class Delivery(NamedTuple):
@@ -201,7 +202,7 @@ class RobotRuntime:
         self.stats["script_errors"] += 1
 
     def _process(self, inbox: Iterable[Delivery]) -> None:
-        accepted: list[tuple[int, Packet]] = []
+        accepted: list[Packet] = []  # each from the robot it names (sender)
         table: dict[int, Neighbor] = {}
         for sender, distance, azimuth, _sent, _arrival, packet in inbox:
             if not isinstance(packet, Packet):
@@ -214,11 +215,11 @@ class RobotRuntime:
                 self.stats["packets_malformed"] += 1  # a robot may only speak as itself
                 continue
             table[sender] = _new_tuple(Neighbor, (sender, distance, azimuth))
-            accepted.append((sender, packet))
+            accepted.append(packet)
         self.neighbors.rebuild(table)
         stigmergies = self.stigmergies
         messages_received = 0
-        for sender, (_sender, _seq, _time, messages, encoded, puts) in accepted:
+        for sender, _seq, _time, messages, encoded, puts in accepted:
             count = len(messages)
             messages_received += count
             encoded = encoded or _NOT_ENCODED * count
@@ -356,10 +357,11 @@ class Robot:
         """Record a per-robot metric with this robot's id and the current time."""
         if not isinstance(name, str) or not name:
             raise ValueError("metric name must be a non-empty str")
-        if isinstance(value, np.generic):
-            value = value.item()
-        if not isinstance(value, int | float | str):
-            raise TypeError(f"metric {name!r} must be a number, bool or str, got {type(value).__name__}")
+        if type(value) not in _LOGGABLE:  # the usual values skip the two checks below
+            if isinstance(value, np.generic):
+                value = value.item()
+            if not isinstance(value, int | float | str):
+                raise TypeError(f"metric {name!r} must be a number, bool or str, got {type(value).__name__}")
         self._runtime.logs.append((name, value))
 
     def __repr__(self) -> str:

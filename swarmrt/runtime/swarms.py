@@ -108,6 +108,8 @@ class Swarms:
         step = self._host.step_count
         if self.mine and step % LIST_EVERY == 0:
             self._host.send(SwarmList(tuple(sorted(self.mine))), replaces="swarm-list")
+        if not self._members:  # the usual case: no neighbor in any swarm
+            return
         horizon = step - EXPIRY_STEPS
         for robot in list(self._members):
             fresh = {sid: heard for sid, heard in self._members[robot].items() if heard > horizon}
