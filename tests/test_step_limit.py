@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -203,3 +204,49 @@ def test_a_run_with_step_limits_keeps_the_process_alarm_and_its_own_limit(tmp_pa
     """, step_time_limit=0.3)
     assert len(process_alarm) == 1 and 0.2 <= process_alarm[0] - start < 1.0  # fired in the run, once
     assert sim.summary_["failed_robots"] == [1] and sim.stepped == [10, 5, 10]
+
+
+# A lockstep run as `swarmrt sim` makes it: no alarm of the process's own, SIGALRM at its default
+# (which ends the process), so the robots' limits share one timer (step_limit.shared_timer).
+SHARED_TIMER = """
+import json, signal, sys, textwrap, time
+from pathlib import Path
+from swarmrt.config import validate
+from swarmrt.drivers.lockstep import LockstepSim
+from swarmrt.recorder import Recorder
+from swarmrt.runtime import Script
+
+calls = []
+setitimer = signal.setitimer
+signal.setitimer = lambda *args: calls.append(args) or setitimer(*args)
+path = Path(sys.argv[1])
+path.write_text(textwrap.dedent('''
+    import time
+
+    def step(robot):
+        if robot.step_count == 1 and robot.id < 2:
+            time.sleep(0.25)  # robots 0 and 1 each take most of the limit, one after the other
+        if robot.id == 2 and robot.step_count == 2:
+            while True:
+                pass
+'''))
+sim = LockstepSim(Script.load(path), validate({"run": {"robots": 3, "duration": 1.0, "step_time_limit": 0.4}}),
+                  Recorder(events_to=None))
+summary = sim.run(progress=False)
+time.sleep(0.6)  # a timer left running would end this process now
+print(json.dumps({"failed": summary["failed_robots"], "stepped": [s.get("packets_sent", 0) for s in sim.robot_stats()],
+                  "calls": len(calls), "timer": signal.getitimer(signal.ITIMER_REAL)[0]}))
+"""
+
+
+def test_a_groups_steps_share_one_timer_and_each_keeps_its_own_limit(tmp_path):
+    result = subprocess.run([sys.executable, "-c", SHARED_TIMER, str(tmp_path / "script.py")], capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    outcome = json.loads(result.stdout)
+    # Robot 1 stepped 0.25 s after robot 0's start and took 0.25 s: past the timer robot 0 set, within its own limit.
+    assert outcome["failed"] == [2] and outcome["stepped"] == [10, 10, 2]
+    # Per tick one setting and one stop, the timer set again for robot 1 and for robot 2's last step, and two
+    # for each destroy (robots 0 and 1; they run one by one): 26. Two per step, as before sharing, would be 48.
+    assert outcome["calls"] <= 2 * 10 + 2 + 2 * 2 < 2 * (10 + 10 + 2) + 2 * 2
+    assert outcome["timer"] == 0.0  # stopped with the group: the process lived through the sleep after the run

@@ -40,6 +40,7 @@ from typing import IO, Any, NamedTuple
 import numpy as np
 
 from swarmrt.runtime import Delivery, MalformedPacket, Packet, RobotRuntime, Script, ScriptError, decode_packet
+from swarmrt.runtime.step_limit import shared_timer
 
 _new_tuple = tuple.__new__  # a named tuple from a tuple of exactly its fields
 _LENGTH = 8  # bytes of a frame's length
@@ -412,10 +413,11 @@ def step_group(runtimes: Mapping[int, RobotRuntime] | Sequence[RobotRuntime], st
     starts = np.searchsorted(receivers, stepping, side="left").tolist()
     ends = np.searchsorted(receivers, stepping, side="right").tolist()
     results = []
-    for i, now, sensed, start, end in zip(stepping, times, sensors, starts, ends):
-        runtime = runtimes[i]
-        packet, command = runtime.step(now, deliveries[start:end], sensed)
-        results.append(StepResult(i, packet, command, runtime.failure, runtime.take_logs()))
+    with shared_timer():  # the group's step limits on one timer
+        for i, now, sensed, start, end in zip(stepping, times, sensors, starts, ends):
+            runtime = runtimes[i]
+            packet, command = runtime.step(now, deliveries[start:end], sensed)
+            results.append(StepResult(i, packet, command, runtime.failure, runtime.take_logs()))
     return results
 
 

@@ -12,6 +12,11 @@ simulator): a step keeps it. Its handler is called for its alarm during a step a
 place between steps; the time left on its timer runs on after the step, and one that fell due
 during the step fires when the step ends. An alarm of a limit that lands just after its step
 ended (the step took the whole limit) is dropped, never passed on.
+
+A driver that steps many robots one after another wraps them in `shared_timer()`: their limits
+then share one timer, armed by the first step and re-armed only when it fires during a step that
+still has time left, so a step costs no system call (two per step were most of a step limit's
+cost). A process with an alarm of its own keeps the exact per-step timers above.
 """
 
 from __future__ import annotations
@@ -21,6 +26,8 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from types import FrameType, TracebackType
 from typing import Any
 
@@ -33,12 +40,25 @@ class StepLimit:
     def __init__(self, seconds: float | None) -> None:
         self.seconds = seconds
         self._armed = False
+        self._shared = False  # this step's limit is on the shared timer (shared_timer)
         self._mine_at = 0.0  # when this step's limit falls due (monotonic)
         self._outer_at = 0.0  # when the process's own alarm falls due; 0.0: it has none
         self._outer_interval = 0.0
 
     def __enter__(self) -> StepLimit:
-        if self.seconds is not None and threading.get_ident() == threading.main_thread().ident:
+        if self.seconds is not None and _sharing[0] == threading.get_ident():
+            handler = _signal.getsignal(signal.SIGALRM)
+            if handler is not _on_alarm:  # a script of the run set its own: it is the process's from now on
+                _outer_handler[0] = handler
+                signal.signal(signal.SIGALRM, _on_alarm)
+            self._mine_at = time.monotonic() + self.seconds
+            _current[0] = self
+            self._armed = self._shared = True
+            due = _timer_at[0]
+            if not due or due > self._mine_at:  # idle, or set for a longer limit: set for this one
+                signal.setitimer(signal.ITIMER_REAL, self.seconds)
+                _timer_at[0] = self._mine_at
+        elif self.seconds is not None and threading.get_ident() == threading.main_thread().ident:
             handler = _signal.getsignal(signal.SIGALRM)
             if handler is not _on_alarm:
                 _outer_handler[0] = handler
@@ -57,6 +77,9 @@ class StepLimit:
     def __exit__(self, kind: type[BaseException] | None, error: BaseException | None, trace: TracebackType | None) -> None:
         if self._armed:
             self._armed = False  # first: an alarm that lands from here on is not this limit's (_on_alarm)
+            if self._shared:  # the timer runs on for the next step; shared_timer stops it
+                self._shared = False
+                return
             signal.setitimer(signal.ITIMER_REAL, 0)
             handler = _outer_handler[0]
             if self._outer_at:
@@ -81,12 +104,24 @@ class StepLimit:
 
 
 _current: list[StepLimit | None] = [None]  # the limit armed last (one step at a time per process)
+_sharing = [0]  # the thread whose steps share one timer (shared_timer), 0 for none
+_timer_at = [0.0]  # while shared: when the timer fires (monotonic), 0.0 if it is not running
 _outer_handler: list[Any] = [signal.SIG_DFL]  # the process's own SIGALRM handler, kept for its alarms
 _outer_pending = [False]  # the timer runs for the process's own alarm, set again after a step
 
 
 def _on_alarm(signum: int, frame: FrameType | None) -> None:
     limit = _current[0]
+    if _sharing[0]:
+        _timer_at[0] = 0.0
+        if limit is None or not limit._shared:
+            return  # between two steps: the limit of the one before, which ended in time
+        left = limit._mine_at - time.monotonic()
+        if left > 0.0:  # set by an earlier step: this one has time left
+            signal.setitimer(signal.ITIMER_REAL, left)
+            _timer_at[0] = limit._mine_at
+            return
+        raise StepTimeLimit(f"the step took longer than {limit.seconds:g} s of wall time (run.step_time_limit)")
     if limit is not None and limit._armed:
         if not limit._outer_fell_due():
             raise StepTimeLimit(f"the step took longer than {limit.seconds:g} s of wall time (run.step_time_limit)")
@@ -100,3 +135,30 @@ def _on_alarm(signum: int, frame: FrameType | None) -> None:
     elif handler == signal.SIG_DFL:  # SIGALRM's default action ends the process: so it does
         signal.signal(signal.SIGALRM, signal.SIG_DFL)
         os.kill(os.getpid(), signal.SIGALRM)
+
+
+@contextmanager
+def shared_timer() -> Iterator[None]:
+    """The steps taken within it, one after another in this thread, share one timer (module docstring).
+
+    Where steps cannot share it, each keeps its own: off the main thread (no limit there), within
+    another shared_timer, or while the process's own alarm runs (its time left must be kept).
+    """
+    if _sharing[0] or threading.get_ident() != threading.main_thread().ident or signal.getitimer(signal.ITIMER_REAL)[0] > 0.0:
+        yield
+        return
+    handler = _signal.getsignal(signal.SIGALRM)
+    if handler is not _on_alarm:
+        _outer_handler[0] = handler
+        signal.signal(signal.SIGALRM, _on_alarm)
+    _sharing[0] = threading.get_ident()
+    try:
+        yield
+    finally:
+        _sharing[0] = 0  # first: an alarm that lands from here on is a step's that has ended (_on_alarm drops it)
+        if _timer_at[0]:
+            _timer_at[0] = 0.0
+            signal.setitimer(signal.ITIMER_REAL, 0)
+        handler = _outer_handler[0]
+        if handler is not None and handler != signal.SIG_DFL:  # the process's own handler, between runs of steps
+            signal.signal(signal.SIGALRM, handler)
