@@ -1,11 +1,12 @@
 """robot.neighbors: the per-step table, Buzz's query methods, and broadcast/listen/ignore."""
 
+import contextlib
 import math
 
 import pytest
 
-from swarmrt.runtime import MessageTooLarge, Neighbor
-from swarmrt.runtime.messages import UnsendableValue
+from swarmrt.runtime import MessageTooLarge, Neighbor, speedups
+from swarmrt.runtime.messages import Broadcast, StigPut, UnsendableValue
 from runtime_harness import HandDriver, Probe, delivery, line, wire_packet
 
 
@@ -149,3 +150,29 @@ def test_the_runtime_is_the_host_its_services_are_written_against(probe):
     assert isinstance(probe.runtime, Host) and isinstance(probe.runtime.swarms, SwarmMembership)
     del probe.runtime.step_count  # the check reads every member: without one the runtime is no Host
     assert not isinstance(probe.runtime, Host)
+
+
+
+
+def _put(vid, key):
+    return StigPut(vid, key, key, 1, 9, 0.0)
+
+
+@pytest.mark.parametrize("python", [False, True], ids=["speedups", "python"])
+@pytest.mark.parametrize(("messages", "expected"), [
+    # One block of PUTs: the speedups take it as runs, one per stigmergy.
+    ([Broadcast("t", 0), _put(1, "a"), _put(1, "b"), _put(2, "c"), Broadcast("t", 1)], [(0, 0, 0), (1, 2, 1)]),
+    # Broadcasts between the PUTs: one by one.
+    ([_put(1, "a"), Broadcast("t", 0), _put(2, "c"), _put(2, "d"), Broadcast("t", 1)], [(0, 1, 0), (1, 1, 2)]),
+], ids=["runs", "one-by-one"])
+def test_a_packets_messages_are_handled_in_packet_order(probe, python, messages, expected):
+    """A listener hears each broadcast after the PUTs before it in the packet and before those after it."""
+    seen = []
+
+    def note(topic, value, sender):
+        seen.append((value, probe.robot.stigmergy(1).size(), probe.robot.stigmergy(2).size()))
+
+    probe.step(action=lambda robot: robot.neighbors.listen("t", note))
+    with speedups.python_path() if python else contextlib.nullcontext():
+        probe.receive(*messages)
+    assert seen == expected

@@ -17,7 +17,6 @@ import math
 import numbers
 import traceback
 from collections import Counter
-from collections.abc import Sequence
 from typing import Any, Iterable, NamedTuple
 
 import numpy as np
@@ -202,6 +201,7 @@ class RobotRuntime:
         self.stats["script_errors"] += 1
 
     def _process(self, inbox: Iterable[Delivery]) -> None:
+        """Rebuild the neighbor table from the packets heard, then handle their messages, packet by packet, in order."""
         accepted: list[Packet] = []  # each from the robot it names (sender)
         table: dict[int, Neighbor] = {}
         for sender, distance, azimuth, _sent, _arrival, packet in inbox:
@@ -218,55 +218,53 @@ class RobotRuntime:
             accepted.append(packet)
         self.neighbors.rebuild(table)
         stigmergies = self.stigmergies
+        listeners = self.neighbors.listeners
         messages_received = 0
         for sender, _seq, _time, messages, encoded, puts in accepted:
             count = len(messages)
             messages_received += count
             encoded = encoded or _NOT_ENCODED * count
-            done = 0
-            for run in puts or ():
-                vid, start, keys = run[0], run[1], run[2]
-                if done < start:
-                    self._receive(sender, messages, encoded, done, start)
-                stigmergy = stigmergies.get(vid)
-                if stigmergy is None:
-                    stigmergy = self.stigmergy(vid)
-                stigmergy.receive_run(run, messages, encoded)
-                done = start + len(keys)
-            if done < count:
-                self._receive(sender, messages, encoded, done, count)
+            # Each run of PUTs (Packet.puts) in bulk, the other messages one by one: here rather
+            # than in a call per stretch of them, as most packets have a broadcast or two besides.
+            runs = iter(puts or ())
+            run = next(runs, None)
+            i = 0
+            while i < count:
+                if run is not None and i == run[1]:
+                    stigmergy = stigmergies.get(run[0])
+                    if stigmergy is None:
+                        stigmergy = self.stigmergy(run[0])
+                    stigmergy.receive_run(run, messages, encoded)
+                    i += len(run[2])
+                    run = next(runs, None)
+                    continue
+                message = messages[i]
+                kind = type(message)
+                if kind is Broadcast:
+                    topic, value = message
+                    listener = listeners.get(topic)
+                    if listener is not None:
+                        listener(topic, value, sender)
+                elif kind is StigPut:
+                    vid, key, _value, timestamp, writer, _origin_time = message
+                    stigmergy = stigmergies.get(vid)
+                    if stigmergy is None:
+                        stigmergy = self.stigmergy(vid)
+                    # Most PUTs are copies of what this robot has (Buzz floods every one on): an older
+                    # timestamp, or the same timestamp and writer, changes nothing and is skipped here.
+                    local = stigmergy.entries.get(key)
+                    if local is None or local[1] < timestamp or (local[1] == timestamp and local[2] != writer):
+                        stigmergy.receive_put(message, encoded[i])
+                elif kind is StigQuery:
+                    stigmergy = stigmergies.get(message.vid)
+                    if stigmergy is None:
+                        stigmergy = self.stigmergy(message.vid)
+                    stigmergy.receive_query(message)
+                else:
+                    self.swarms.receive(message, sender)
+                i += 1
         self.stats["packets_received"] += len(accepted)
         self.stats["messages_received"] += messages_received
-
-    def _receive(self, sender: int, messages: tuple[Message, ...], encoded: Sequence[bytes | None], start: int, stop: int) -> None:
-        """Handle messages[start:stop] of one packet from `sender`, one by one, in order."""
-        stigmergies = self.stigmergies
-        listeners = self.neighbors.listeners
-        for i in range(start, stop):
-            message = messages[i]
-            kind = type(message)
-            if kind is Broadcast:  # the most common one here: PUTs mostly come in runs (_process)
-                topic, value = message
-                listener = listeners.get(topic)
-                if listener is not None:
-                    listener(topic, value, sender)
-            elif kind is StigPut:
-                vid, key, _value, timestamp, writer, _origin_time = message
-                stigmergy = stigmergies.get(vid)
-                if stigmergy is None:
-                    stigmergy = self.stigmergy(vid)
-                # Most PUTs are copies of what this robot has (Buzz floods every one on): an older
-                # timestamp, or the same timestamp and writer, changes nothing and is skipped here.
-                local = stigmergy.entries.get(key)
-                if local is None or local[1] < timestamp or (local[1] == timestamp and local[2] != writer):
-                    stigmergy.receive_put(message, encoded[i])
-            elif kind is StigQuery:
-                stigmergy = stigmergies.get(message.vid)
-                if stigmergy is None:
-                    stigmergy = self.stigmergy(message.vid)
-                stigmergy.receive_query(message)
-            else:
-                self.swarms.receive(message, sender)
 
 
 def _own_tables(value: Any) -> Any:
