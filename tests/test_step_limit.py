@@ -225,15 +225,15 @@ path.write_text(textwrap.dedent('''
 
     def step(robot):
         if robot.step_count == 1 and robot.id < 2:
-            time.sleep(0.25)  # robots 0 and 1 each take most of the limit, one after the other
+            time.sleep(0.6)  # robots 0 and 1 each take most of the limit, one after the other
         if robot.id == 2 and robot.step_count == 2:
             while True:
                 pass
 '''))
-sim = LockstepSim(Script.load(path), validate({"run": {"robots": 3, "duration": 1.0, "step_time_limit": 0.4}}),
+sim = LockstepSim(Script.load(path), validate({"run": {"robots": 3, "duration": 1.0, "step_time_limit": 1.0}}),
                   Recorder(events_to=None))
 summary = sim.run(progress=False)
-time.sleep(0.6)  # a timer left running would end this process now
+time.sleep(1.2)  # a timer left running would end this process now
 print(json.dumps({"failed": summary["failed_robots"], "stepped": [s.get("packets_sent", 0) for s in sim.robot_stats()],
                   "calls": len(calls), "timer": signal.getitimer(signal.ITIMER_REAL)[0]}))
 """
@@ -244,7 +244,7 @@ def test_a_groups_steps_share_one_timer_and_each_keeps_its_own_limit(tmp_path):
                             text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     outcome = json.loads(result.stdout)
-    # Robot 1 stepped 0.25 s after robot 0's start and took 0.25 s: past the timer robot 0 set, within its own limit.
+    # Robot 1 stepped 0.6 s after robot 0's start and took 0.6 s: past the timer robot 0 set, within its own limit.
     assert outcome["failed"] == [2] and outcome["stepped"] == [10, 10, 2]
     # Per tick one setting and one stop, the timer set again for robot 1 and for robot 2's last step, and two
     # for each destroy (robots 0 and 1; they run one by one): 26. Two per step, as before sharing, would be 48.
