@@ -114,7 +114,7 @@ def _on_alarm(signum: int, frame: FrameType | None) -> None:
     limit = _current[0]
     if _sharing[0]:
         _timer_at[0] = 0.0
-        if limit is None or not limit._shared:
+        if limit is None or not (limit._armed and limit._shared):
             return  # between two steps: the limit of the one before, which ended in time
         left = limit._mine_at - time.monotonic()
         if left > 0.0:  # set by an earlier step: this one has time left
