@@ -46,11 +46,10 @@ class StepLimit:
         self._outer_interval = 0.0
 
     def __enter__(self) -> StepLimit:
-        if self.seconds is not None and _sharing[0] == threading.get_ident():
-            handler = _signal.getsignal(signal.SIGALRM)
-            if handler is not _on_alarm:  # a script of the run set its own: it is the process's from now on
-                _outer_handler[0] = handler
-                signal.signal(signal.SIGALRM, _on_alarm)
+        if self.seconds is None:
+            return self
+        if _sharing[0] == threading.get_ident():
+            _take_alarm()
             self._mine_at = time.monotonic() + self.seconds
             _current[0] = self
             self._armed = self._shared = True
@@ -58,11 +57,8 @@ class StepLimit:
             if not due or due > self._mine_at:  # idle, or set for a longer limit: set for this one
                 signal.setitimer(signal.ITIMER_REAL, self.seconds)
                 _timer_at[0] = self._mine_at
-        elif self.seconds is not None and threading.get_ident() == threading.main_thread().ident:
-            handler = _signal.getsignal(signal.SIGALRM)
-            if handler is not _on_alarm:
-                _outer_handler[0] = handler
-                signal.signal(signal.SIGALRM, _on_alarm)
+        elif threading.get_ident() == threading.main_thread().ident:
+            _take_alarm()
             _current[0] = self
             self._armed = True
             delay, self._outer_interval = signal.setitimer(signal.ITIMER_REAL, self.seconds)
@@ -81,14 +77,12 @@ class StepLimit:
                 self._shared = False
                 return
             signal.setitimer(signal.ITIMER_REAL, 0)
-            handler = _outer_handler[0]
             if self._outer_at:
                 # One that fell due meanwhile fires now, as it would have without the step.
                 signal.setitimer(signal.ITIMER_REAL, max(self._outer_at - time.monotonic(), 1e-6), self._outer_interval)
                 self._outer_at = 0.0
                 _outer_pending[0] = True
-            if handler is not None and handler != signal.SIG_DFL:  # the process's own handler, between steps
-                signal.signal(signal.SIGALRM, handler)
+            _give_alarm_back()
 
     def _outer_fell_due(self) -> bool:
         """Whether the alarm now is the process's own, due before this limit; if so the timer is
@@ -101,6 +95,9 @@ class StepLimit:
         self._outer_at = self._outer_at + self._outer_interval if self._outer_interval else 0.0
         signal.setitimer(signal.ITIMER_REAL, max(min(self._mine_at, self._outer_at or self._mine_at) - now, 1e-6))
         return True
+
+    def _exceeded(self) -> StepTimeLimit:
+        return StepTimeLimit(f"the step took longer than {self.seconds:g} s of wall time (run.step_time_limit)")
 
 
 _current: list[StepLimit | None] = [None]  # the limit armed last (one step at a time per process)
@@ -121,10 +118,10 @@ def _on_alarm(signum: int, frame: FrameType | None) -> None:
             signal.setitimer(signal.ITIMER_REAL, left)
             _timer_at[0] = limit._mine_at
             return
-        raise StepTimeLimit(f"the step took longer than {limit.seconds:g} s of wall time (run.step_time_limit)")
+        raise limit._exceeded()
     if limit is not None and limit._armed:
         if not limit._outer_fell_due():
-            raise StepTimeLimit(f"the step took longer than {limit.seconds:g} s of wall time (run.step_time_limit)")
+            raise limit._exceeded()
     elif _outer_pending[0]:
         _outer_pending[0] = False
     else:
@@ -147,10 +144,7 @@ def shared_timer() -> Iterator[None]:
     if _sharing[0] or threading.get_ident() != threading.main_thread().ident or signal.getitimer(signal.ITIMER_REAL)[0] > 0.0:
         yield
         return
-    handler = _signal.getsignal(signal.SIGALRM)
-    if handler is not _on_alarm:
-        _outer_handler[0] = handler
-        signal.signal(signal.SIGALRM, _on_alarm)
+    _take_alarm()
     _sharing[0] = threading.get_ident()
     try:
         yield
@@ -159,6 +153,21 @@ def shared_timer() -> Iterator[None]:
         if _timer_at[0]:
             _timer_at[0] = 0.0
             signal.setitimer(signal.ITIMER_REAL, 0)
-        handler = _outer_handler[0]
-        if handler is not None and handler != signal.SIG_DFL:  # the process's own handler, between runs of steps
-            signal.signal(signal.SIGALRM, handler)
+        _give_alarm_back()
+
+
+def _take_alarm() -> None:
+    """This module's SIGALRM handler in place for a step, the process's own kept for its alarms
+    (also one a script set during a run of steps)."""
+    handler = _signal.getsignal(signal.SIGALRM)
+    if handler is not _on_alarm:
+        _outer_handler[0] = handler
+        signal.signal(signal.SIGALRM, _on_alarm)
+
+
+def _give_alarm_back() -> None:
+    """The process's own handler back in place between steps; with none (the default, which would
+    end the process) this module's stays, to drop a limit's alarm that lands late."""
+    handler = _outer_handler[0]
+    if handler is not None and handler != signal.SIG_DFL:
+        signal.signal(signal.SIGALRM, handler)
