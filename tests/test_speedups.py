@@ -7,6 +7,8 @@ test only the Python path while the bench figures come from C.
 
 from __future__ import annotations
 
+import collections
+import functools
 from pathlib import Path
 from types import MappingProxyType
 
@@ -15,7 +17,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarmrt.runtime import messages, outbox, speedups, stigmergy
+from swarmrt.runtime import RobotRuntime, messages, outbox, receive, robot, speedups, stigmergy
 from swarmrt.runtime.speedups import compiled  # the C module (None where not built: the first test says so)
 from swarmrt.runtime.messages import MAX_TIMESTAMP, VERSION, Entry, Kind, MalformedPacket, StigPut, decode_packet
 
@@ -375,14 +377,147 @@ def test_a_stigmergy_reading_in_c_is_collected_with_its_robot():
     assert gone() is None
 
 
+# A receiver whose handlers log what they hear, in order; a broadcast on "boom" fails it mid-packet.
+RECEIVER = """
+heard = []
+
+
+def init(robot):
+    robot.neighbors.listen("t", lambda topic, value, sender: heard.append((topic, value, sender)))
+    robot.neighbors.listen("boom", lambda topic, value, sender: 1 / 0)
+    robot.stigmergy(1).onconflict(lambda key, local, remote: heard.append(("conflict", key)) or (local if key == 0 else remote))
+
+
+def step(robot):
+    heard.append(("step", robot.stigmergy(1).size(), robot.neighbors.count()))
+"""
+
+wire_keys = st.sampled_from([0, 1, "a"])
+# Few timestamps and writers, so that PUTs often tie with what is held (a conflict); a long value
+# is over the receiver's message limit (a relay dropped and counted).
+heard_puts_of = st.builds(StigPut, st.sampled_from([1, 2]), wire_keys, st.sampled_from([None, "v", 1, "v" * 30]),
+                          st.integers(0, 2), st.integers(0, 1), st.just(0.0))
+heard_others = st.one_of(
+    st.builds(messages.Broadcast, st.sampled_from(["t", "u", "boom"]), st.integers(0, 3)),
+    st.builds(messages.StigQuery, st.sampled_from([1, 2]), wire_keys, st.sampled_from([None, "v"]), st.integers(0, 2),
+              st.integers(0, 1), st.just(0.0), st.integers(0, 3), st.integers(0, 3)),
+    st.builds(messages.SwarmJoin, st.integers(0, 2)),
+    st.builds(messages.SwarmLeave, st.integers(0, 2)),
+)
+# Mostly as an out-queue packs them (its PUTs one block: runs), sometimes in any order (one by one).
+heard_messages = st.one_of(
+    st.tuples(st.lists(heard_others, max_size=2), st.lists(heard_puts_of, max_size=5), st.lists(heard_others, max_size=2))
+    .map(lambda parts: [m for part in parts for m in part]),
+    st.lists(st.one_of(heard_puts_of, heard_others), max_size=6),
+)
+# (sender, sender named, messages, as what): bytes (decoded lazily by the receiver), a packet decoded
+# by the C decoder (its runs with entries), or a bare packet (no bytes, no runs); or junk bytes.
+heard_packets = st.tuples(st.integers(1, 4), st.integers(1, 4) | st.just(None), heard_messages,
+                          st.sampled_from(["bytes", "decoded", "bare", "junk"]))
+held_entries = st.lists(st.tuples(wire_keys, st.sampled_from([None, "v"]), st.integers(0, 2), st.integers(0, 1)), max_size=4)
+
+
+def _inbox(packets: list) -> list:
+    from runtime_harness import delivery, wire_packet
+
+    inbox = []
+    for sender, named, heard, form in packets:
+        data = wire_packet(sender if named is None else named, heard)
+        if form == "junk":
+            data = data[:-1] + b"\xc1"  # 0xc1: a byte msgpack never uses
+        packet = decode_packet(data) if form == "decoded" else data
+        if form == "bare":
+            packet = decode_packet(data)._replace(encoded=None, puts=None)
+        inbox.append(delivery(sender, packet, distance=float(sender)))
+    return inbox
+
+
+def _received(directory: Path, held: list, inboxes: list[list]) -> tuple:
+    """What a receiver holds, sends and says after stepping through `inboxes` (two steps), on the current path."""
+    from runtime_harness import load_script
+
+    runtime = RobotRuntime(5, load_script(directory, RECEIVER, "receiver.py"), packet_bytes=80)
+    for key, value, timestamp, writer in held:
+        runtime.stigmergy(1)._store(key, Entry(value, timestamp, writer, 0.0), runtime.stigmergy(1).entries.get(key))
+    sent = [runtime.step(0.1 * n, inbox, {}) for n, inbox in enumerate(inboxes)]
+    stigmergies = {vid: (list(s.entries.items()), s.present) for vid, s in runtime.stigmergies.items()}
+    failure = runtime.failure and runtime.failure.splitlines()[-1]
+    return (sent, failure, runtime.module.heard, stigmergies, [list(lane.items()) for lane in runtime.outbox._lanes],
+            dict(runtime.stats), list(runtime.neighbors._table.items()), runtime.swarms._members)
+
+
+@settings(max_examples=300, deadline=None)
+@given(held_entries, st.lists(heard_packets, max_size=5), st.lists(heard_packets, max_size=3))
+def test_the_c_receive_loop_does_what_the_python_loop_does(tmp_path_factory, held, first, second):
+    """Every handler called in the same order with the same arguments, the same entries stored and
+    relayed, the same counters, the same failure, whatever the packets' form (tests/test_golden.py
+    runs whole swarms on both paths)."""
+    directory = tmp_path_factory.mktemp("receiver")
+    inboxes = [_inbox(first), _inbox(second)]
+    in_c = _received(directory, held, inboxes)
+    with speedups.python_path():
+        assert robot.receive.handle_messages is receive.handle_messages_in_python
+        in_python = _received(directory, held, inboxes)
+    assert in_c == in_python
+
+
 @pytest.mark.parametrize("case", ["ideal", "noisy"])
 def test_the_python_path_gives_the_pinned_runs(tmp_path: Path, case: str) -> None:
     with speedups.python_path():
         assert messages.put_lane is None and stigmergy.store_newer is stigmergy.store_newer_in_python
         assert outbox.queue_relays is outbox.queue_relays_in_python and outbox.take_fitting is outbox.take_fitting_in_python
         assert outbox.put_columns is outbox.put_columns_in_python
+        assert receive.accept_packets is receive.accept_packets_in_python and receive.handle_messages is receive.handle_messages_in_python
         assert run_digest(tmp_path, case, decode=True) == GOLDEN[case]
     assert messages.put_lane is compiled.put_lane
+
+
+class _Stigmergy:
+    """What handle_messages reads and calls on a stigmergy, doing nothing."""
+
+    vid, present = 1, 0
+
+    def __init__(self, entries: dict) -> None:
+        self.entries = entries
+
+    def receive_put(self, message, encoded) -> None:
+        pass
+
+    def receive_query(self, message) -> None:
+        pass
+
+    def receive_from_conflict(self, run, messages, encoded, stop) -> None:
+        pass
+
+
+def _receive_through_the_c_loop(value: object, key: str) -> None:
+    """accept_packets and handle_messages on packets holding `value` and `key`: accepted, stored,
+    relayed, in conflict, malformed, and a listener that raises."""
+    from swarmrt.runtime import Neighbor, Packet
+
+    def decode(data):
+        raise MalformedPacket("junk")
+
+    older, newer, tie = Entry(value, 3, 2, 0.5), Entry(value, 4, 2, 0.5), Entry(value, 4, 1, 0.5)
+    heard = (messages.Broadcast("t", value), StigPut(1, key, *newer), StigPut(1, key, *tie), messages.StigQuery(1, key, *older, 3, 1))
+    runs = messages.put_runs(1, (1, 1), (key, key), (4, 4), (newer, tie))
+    packet = Packet(3, 0, 0.5, heard, (b"b", b"p", b"q", b"s"), runs)
+    bare = packet._replace(encoded=None, puts=None)
+    inbox = [(3, 1.0, 0.0, 0.0, 0.0, packet), (4, 1.0, 0.0, 0.0, 0.0, packet), (5, 1.0, 0.0, 0.0, 0.0, b"junk"),
+             (3, 1.0, 0.0, 0.0, 0.0, bare)]
+    accepted, table, malformed = compiled.accept_packets(inbox, decode, MalformedPacket, Packet, Neighbor)
+    assert (len(accepted), list(table), malformed) == (2, [3], 2)
+    lanes, lane_of = [{} for _ in Kind], {}
+    relay = functools.partial(compiled.queue_relays, lanes, lane_of, int(Kind.STIG_PUT), 100, outbox._pack)
+    stigmergies = {1: _Stigmergy({key: older})}
+    stats = collections.Counter()
+    listeners = {"t": lambda topic, value, sender: None}
+    types = receive.MESSAGE_TYPES
+    assert compiled.handle_messages(accepted, types, stigmergies, None, listeners, print, relay, stats) == 8
+    assert stigmergies[1].entries[key] is newer and lanes[int(Kind.STIG_PUT)][1, key][2] is newer
+    listeners["t"] = lambda topic, value, sender: 1 / 0
+    with pytest.raises(ZeroDivisionError):
+        compiled.handle_messages(accepted, types, stigmergies, None, listeners, print, relay, stats)
 
 
 def test_the_c_functions_hold_no_reference_they_do_not_hand_back():
@@ -421,6 +556,7 @@ def test_the_c_functions_hold_no_reference_they_do_not_hand_back():
         reader = compiled.EntryReader({key: Entry(value, 3, 2, 0.5)}, _Host(), stigmergy.EntryInfo)
         reader(key), reader("other")
         del reader
+        _receive_through_the_c_loop(value, key)
         del held, lanes, lane_of, put, made
     assert (sys.getrefcount(value), sys.getrefcount(key)) == before
     lane = compiled.put_lane(raws[0], StigPut, Entry)

@@ -1,8 +1,9 @@
 /*
- * Optional C speedups of the runtime's receive path (swarmrt.runtime.messages, .stigmergy, .outbox).
+ * Optional C speedups of the runtime's receive path (swarmrt.runtime.messages, .receive, .stigmergy, .outbox).
  *
  * At scale a robot's step is dominated by the stigmergy PUTs it hears, most of them copies of
- * entries it already holds (Buzz floods every PUT on), and the relays of the rest, packed again into full packets. These functions do, per PUT, what
+ * entries it already holds (Buzz floods every PUT on), and the relays of the rest, packed again into full packets;
+ * at small swarms, by the receive loop's own turns (accept_packets, handle_messages). These functions do, per PUT, what
  * the Python code does, at C speed; each accepts and returns exactly what its Python
  * counterpart would (tests/test_speedups.py compares them on generated inputs). Without this
  * module the runtime takes the Python path, with the same results.
@@ -746,6 +747,289 @@ static PyTypeObject EntryReaderType = {
     .tp_dealloc = (destructor)entry_reader_dealloc,
 };
 
+/* -- The receive loop: receive.accept_packets and receive.handle_messages at C speed ------------- */
+
+/* Attribute and counter names, interned once (PyInit). */
+static PyObject *entries_name, *present_name, *vid_name, *receive_put_name, *receive_query_name, *receive_from_conflict_name;
+static PyObject *dropped_oversize_name; /* the stats counter "messages_dropped_oversize" */
+
+PyDoc_STRVAR(accept_packets_doc,
+"accept_packets(inbox, decode, malformed_error, packet_type, neighbor_type) -> (accepted, table, malformed)\n\n"
+"receive.accept_packets_in_python: the inbox's deliveries (sender, distance, azimuth, sent, arrival, packet)\n"
+"whose packet is a packet_type, or decodes by decode(packet) without raising malformed_error, and names its\n"
+"sender: the packets in a list, in order, and a dict sender -> neighbor_type(sender, distance, azimuth);\n"
+"`malformed` counts the others.");
+
+static PyObject *accept_packets(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 5 || !PyCallable_Check(args[1]) || !PyExceptionClass_Check(args[2]) || !PyType_Check(args[3]) || !PyType_Check(args[4])
+        || !PyType_IsSubtype((PyTypeObject *)args[4], &PyTuple_Type)) {
+        PyErr_SetString(PyExc_TypeError, "accept_packets(inbox, decode, malformed_error: exception type, packet_type: type, "
+                                         "neighbor_type: tuple type)");
+        return NULL;
+    }
+    PyObject *decode = args[1], *malformed_error = args[2];
+    PyTypeObject *packet_type = (PyTypeObject *)args[3], *neighbor_type = (PyTypeObject *)args[4];
+    PyObject *inbox = PySequence_Fast(args[0], "accept_packets: the inbox is an iterable of deliveries");
+    if (inbox == NULL)
+        return NULL;
+    PyObject *accepted = PyList_New(0), *table = PyDict_New();
+    Py_ssize_t malformed = 0;
+    if (accepted == NULL || table == NULL)
+        goto fail;
+    for (Py_ssize_t n = 0; n < PySequence_Fast_GET_SIZE(inbox); n++) {
+        PyObject *delivery = PySequence_Fast(PySequence_Fast_GET_ITEM(inbox, n), "accept_packets: a delivery is a tuple");
+        if (delivery == NULL)
+            goto fail;
+        if (PySequence_Fast_GET_SIZE(delivery) != 6) {
+            Py_DECREF(delivery);
+            PyErr_SetString(PyExc_ValueError, "accept_packets: a delivery is (sender, distance, azimuth, sent, arrival, packet)");
+            goto fail;
+        }
+        PyObject *sender = PySequence_Fast_GET_ITEM(delivery, 0), *packet = PySequence_Fast_GET_ITEM(delivery, 5);
+        Py_INCREF(packet);
+        if (!PyObject_TypeCheck(packet, packet_type)) {
+            Py_SETREF(packet, PyObject_CallOneArg(decode, packet));
+            if (packet == NULL) {
+                if (!PyErr_ExceptionMatches(malformed_error)) {
+                    Py_DECREF(delivery);
+                    goto fail;
+                }
+                PyErr_Clear();
+                malformed++;
+                Py_DECREF(delivery);
+                continue;
+            }
+        }
+        PyObject *named = PySequence_GetItem(packet, 0); /* the sender the packet names */
+        int other = named == NULL ? -1 : PyObject_RichCompareBool(named, sender, Py_NE);
+        Py_XDECREF(named);
+        PyObject *neighbor = other == 0 ? neighbor_type->tp_alloc(neighbor_type, 3) : NULL;
+        if (neighbor != NULL)
+            for (Py_ssize_t f = 0; f < 3; f++)
+                PyTuple_SET_ITEM(neighbor, f, Py_NewRef(PySequence_Fast_GET_ITEM(delivery, f)));
+        int ok = other == 1 || (neighbor != NULL && PyDict_SetItem(table, sender, neighbor) == 0 && PyList_Append(accepted, packet) == 0);
+        malformed += other == 1; /* a robot may only speak as itself */
+        Py_XDECREF(neighbor);
+        Py_DECREF(packet);
+        Py_DECREF(delivery);
+        if (!ok)
+            goto fail;
+    }
+    Py_DECREF(inbox);
+    return Py_BuildValue("(NNn)", accepted, table, malformed);
+fail:
+    Py_DECREF(inbox);
+    Py_XDECREF(accepted);
+    Py_XDECREF(table);
+    return NULL;
+}
+
+/* stigmergies[vid], made by make_stigmergy(vid) when new: a new reference, NULL with an exception set. */
+static PyObject *stigmergy_of(PyObject *stigmergies, PyObject *make_stigmergy, PyObject *vid)
+{
+    PyObject *stigmergy = PyDict_GetItemWithError(stigmergies, vid); /* borrowed */
+    if (stigmergy != NULL)
+        return Py_NewRef(stigmergy);
+    return PyErr_Occurred() ? NULL : PyObject_CallOneArg(make_stigmergy, vid);
+}
+
+/* counter[name] += amount on a stats Counter (a missing counter is 0); -1 with an exception set. */
+static int count_up(PyObject *stats, PyObject *name, Py_ssize_t amount)
+{
+    PyObject *was = PyObject_GetItem(stats, name), *by = PyLong_FromSsize_t(amount);
+    PyObject *now = was == NULL || by == NULL ? NULL : PyNumber_Add(was, by);
+    int result = now == NULL ? -1 : PyObject_SetItem(stats, name, now);
+    Py_XDECREF(was);
+    Py_XDECREF(by);
+    Py_XDECREF(now);
+    return result;
+}
+
+/* VirtualStigmergy.receive_run(run, messages, encoded) of `stigmergy`, whose host's out-queue relays by
+ * `relay` and counts in `stats`; `types` is receive.MESSAGE_TYPES. 0, or -1 with an exception set. */
+static int receive_run(PyObject *stigmergy, PyObject *run, PyObject *messages, PyObject *encoded, PyObject *types,
+                       PyObject *relay, PyObject *stats)
+{
+    if (!PyTuple_Check(run) || PyTuple_GET_SIZE(run) != 5 || !PyTuple_Check(PyTuple_GET_ITEM(run, 2))) {
+        PyErr_SetString(PyExc_TypeError, "handle_messages: a run is a PutRun (vid, start, keys, timestamps, entries)");
+        return -1;
+    }
+    PyObject *start = PyTuple_GET_ITEM(run, 1), *keys = PyTuple_GET_ITEM(run, 2), *entries = PyTuple_GET_ITEM(run, 4);
+    Py_ssize_t first = PyLong_AsSsize_t(start), count = PyTuple_GET_SIZE(keys);
+    if (first == -1 && PyErr_Occurred())
+        return -1;
+    int lazy = entries == Py_None; /* the run's messages are raw PUTs, built as stored */
+    PyObject *given = lazy ? PySequence_GetSlice(messages, first, first + count) : Py_NewRef(entries);
+    PyObject *stored = given == NULL ? NULL : PyObject_GetAttr(stigmergy, entries_name);
+    PyObject *result = NULL;
+    if (stored != NULL) {
+        PyObject *call[5] = {stored, keys, PyTuple_GET_ITEM(run, 3), given, PyTuple_GET_ITEM(types, 3)};
+        result = store_newer(NULL, call, lazy ? 5 : 4);
+    }
+    Py_XDECREF(stored);
+    Py_XDECREF(given);
+    if (result == NULL)
+        return -1;
+    /* (stop, present_change, indices, stored_entries), as store_newer builds it */
+    Py_ssize_t stop = PyLong_AsSsize_t(PyTuple_GET_ITEM(result, 0));
+    PyObject *change = PyTuple_GET_ITEM(result, 1), *indices = PyTuple_GET_ITEM(result, 2);
+    int ok = 1;
+    if (PyObject_IsTrue(change)) {
+        PyObject *present = PyObject_GetAttr(stigmergy, present_name);
+        PyObject *now = present == NULL ? NULL : PyNumber_Add(present, change);
+        ok = now != NULL && PyObject_SetAttr(stigmergy, present_name, now) == 0;
+        Py_XDECREF(present);
+        Py_XDECREF(now);
+    }
+    if (ok && PyList_GET_SIZE(indices) > 0) {
+        PyObject *vid = PyObject_GetAttr(stigmergy, vid_name);
+        PyObject *call[8] = {vid, keys, indices, start, messages, encoded, PyTuple_GET_ITEM(result, 3),
+                             lazy ? PyTuple_GET_ITEM(types, 1) : Py_None};
+        PyObject *dropped = vid == NULL ? NULL : PyObject_Vectorcall(relay, call, 8, NULL);
+        Py_XDECREF(vid);
+        Py_ssize_t too_large = dropped == NULL ? -1 : PyLong_AsSsize_t(dropped);
+        Py_XDECREF(dropped);
+        ok = !(too_large == -1 && PyErr_Occurred()) && (too_large == 0 || count_up(stats, dropped_oversize_name, too_large) == 0);
+    }
+    if (ok && stop < count) {
+        PyObject *at = PyTuple_GET_ITEM(result, 0);
+        PyObject *call[5] = {stigmergy, run, messages, encoded, at};
+        PyObject *done = PyObject_VectorcallMethod(receive_from_conflict_name, call, 5 | PY_VECTORCALL_ARGUMENTS_OFFSET, NULL);
+        ok = done != NULL;
+        Py_XDECREF(done);
+    }
+    Py_DECREF(result);
+    return ok ? 0 : -1;
+}
+
+/* One message of a packet from `sender` (not in a run) to its handler; 0, or -1 with an exception set. */
+static int handle_message(PyObject *message, PyObject *encoded, Py_ssize_t i, PyObject *sender, PyObject *const *args)
+{
+    PyObject *types = args[1], *stigmergies = args[2], *make_stigmergy = args[3], *listeners = args[4], *receive_other = args[5];
+    PyTypeObject *kind = Py_TYPE(message);
+    if (kind == (PyTypeObject *)PyTuple_GET_ITEM(types, 0)) { /* a broadcast (topic, value) */
+        PyObject *listener = PyDict_GetItemWithError(listeners, PyTuple_GET_ITEM(message, 0)); /* borrowed */
+        if (listener == NULL)
+            return PyErr_Occurred() ? -1 : 0;
+        Py_INCREF(listener); /* held: it may ignore its topic */
+        PyObject *call[3] = {PyTuple_GET_ITEM(message, 0), PyTuple_GET_ITEM(message, 1), sender};
+        PyObject *done = PyObject_Vectorcall(listener, call, 3, NULL);
+        Py_DECREF(listener);
+        Py_XDECREF(done);
+        return done == NULL ? -1 : 0;
+    }
+    if (kind == (PyTypeObject *)PyTuple_GET_ITEM(types, 1) || kind == (PyTypeObject *)PyTuple_GET_ITEM(types, 2)) {
+        int put = kind == (PyTypeObject *)PyTuple_GET_ITEM(types, 1); /* else a query */
+        PyObject *stigmergy = stigmergy_of(stigmergies, make_stigmergy, PyTuple_GET_ITEM(message, 0));
+        if (stigmergy == NULL)
+            return -1;
+        int effect = STORE;
+        if (put) { /* skipped if it changes nothing here: a copy Buzz floods on */
+            PyObject *stored = PyObject_GetAttr(stigmergy, entries_name);
+            PyObject *local = stored == NULL ? NULL : PyDict_GetItemWithError(stored, PyTuple_GET_ITEM(message, 1));
+            if (local != NULL) {
+                Py_INCREF(local);
+                effect = tuple_of(local, 3) ? effect_on(local, PyTuple_GET_ITEM(message, 3), PyTuple_GET_ITEM(message, 4)) : -1;
+                if (effect == -1 && !PyErr_Occurred())
+                    PyErr_SetString(PyExc_TypeError, "handle_messages: entries are (value, timestamp, writer, origin_time) tuples");
+                Py_DECREF(local);
+            } else if (stored == NULL || PyErr_Occurred()) {
+                effect = -1;
+            }
+            Py_XDECREF(stored);
+        }
+        PyObject *done = NULL;
+        if (effect > 0) {
+            PyObject *bytes = put ? PySequence_GetItem(encoded, i) : NULL;
+            PyObject *call[3] = {stigmergy, message, bytes};
+            if (!put || bytes != NULL)
+                done = PyObject_VectorcallMethod(put ? receive_put_name : receive_query_name, call, (put ? 3 : 2) | PY_VECTORCALL_ARGUMENTS_OFFSET, NULL);
+            Py_XDECREF(bytes);
+        }
+        Py_DECREF(stigmergy);
+        Py_XDECREF(done);
+        return effect == 0 || done != NULL ? 0 : -1;
+    }
+    PyObject *call[2] = {message, sender};
+    PyObject *done = PyObject_Vectorcall(receive_other, call, 2, NULL);
+    Py_XDECREF(done);
+    return done == NULL ? -1 : 0;
+}
+
+static PyObject *not_encoded; /* (None,): a packet without its messages' bytes has None for each */
+
+PyDoc_STRVAR(handle_messages_doc,
+"handle_messages(accepted, types, stigmergies, make_stigmergy, listeners, receive_other, relay, stats) -> messages\n\n"
+"receive.handle_messages_in_python: each message of the accepted packets to its handler, in order, with a run\n"
+"of PUTs handled here as its stigmergy's receive_run handles it, its relays queued by `relay` (the runtime's)\n"
+"and counted in `stats`; returns how many messages there were.");
+
+static PyObject *handle_messages(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 8 || !PyList_CheckExact(args[0]) || !PyTuple_CheckExact(args[1]) || PyTuple_GET_SIZE(args[1]) != 4
+        || !PyDict_Check(args[2]) || !PyDict_Check(args[4]) || !PyCallable_Check(args[6])) {
+        PyErr_SetString(PyExc_TypeError, "handle_messages(accepted: list, types: MESSAGE_TYPES, stigmergies: dict, make_stigmergy, "
+                                         "listeners: dict, receive_other, relay, stats)");
+        return NULL;
+    }
+    for (int t = 0; t < 4; t++)
+        if (!PyType_Check(PyTuple_GET_ITEM(args[1], t)) || !PyType_IsSubtype((PyTypeObject *)PyTuple_GET_ITEM(args[1], t), &PyTuple_Type)) {
+            PyErr_SetString(PyExc_TypeError, "handle_messages: types are (Broadcast, StigPut, StigQuery, Entry), tuple types");
+            return NULL;
+        }
+    PyObject *accepted = args[0], *types = args[1], *stigmergies = args[2], *make_stigmergy = args[3], *relay = args[6], *stats = args[7];
+    Py_ssize_t received = 0;
+    for (Py_ssize_t p = 0; p < PyList_GET_SIZE(accepted); p++) {
+        PyObject *packet = PyList_GET_ITEM(accepted, p);
+        if (!PyTuple_Check(packet) || PyTuple_GET_SIZE(packet) != 6 || !PyTuple_Check(PyTuple_GET_ITEM(packet, 3))) {
+            PyErr_SetString(PyExc_TypeError, "handle_messages: accepted packets are Packets");
+            return NULL;
+        }
+        Py_INCREF(packet); /* held while its handlers run: they may change `accepted` */
+        PyObject *sender = PyTuple_GET_ITEM(packet, 0), *messages = PyTuple_GET_ITEM(packet, 3), *puts = PyTuple_GET_ITEM(packet, 5);
+        Py_ssize_t count = PyTuple_GET_SIZE(messages);
+        received += count;
+        int has_bytes = PyObject_IsTrue(PyTuple_GET_ITEM(packet, 4));
+        PyObject *encoded = has_bytes < 0 ? NULL : has_bytes ? Py_NewRef(PyTuple_GET_ITEM(packet, 4)) : PySequence_Repeat(not_encoded, count);
+        int ok = encoded != NULL && (puts == Py_None || PyTuple_Check(puts));
+        if (encoded != NULL && !ok)
+            PyErr_SetString(PyExc_TypeError, "handle_messages: a packet's puts are a tuple of runs, or None");
+        Py_ssize_t runs = ok && puts != Py_None ? PyTuple_GET_SIZE(puts) : 0, r = 0, i = 0;
+        while (ok && i < count) {
+            PyObject *run = r < runs ? PyTuple_GET_ITEM(puts, r) : NULL;
+            Py_ssize_t start = -1;
+            if (run != NULL) {
+                if (!PyTuple_Check(run) || PyTuple_GET_SIZE(run) != 5 || !PyTuple_Check(PyTuple_GET_ITEM(run, 2))) {
+                    PyErr_SetString(PyExc_TypeError, "handle_messages: a run is a PutRun (vid, start, keys, timestamps, entries)");
+                    ok = 0;
+                    break;
+                }
+                start = PyLong_AsSsize_t(PyTuple_GET_ITEM(run, 1));
+                if (start == -1 && PyErr_Occurred()) {
+                    ok = 0;
+                    break;
+                }
+            }
+            if (run != NULL && i == start) {
+                PyObject *stigmergy = stigmergy_of(stigmergies, make_stigmergy, PyTuple_GET_ITEM(run, 0));
+                ok = stigmergy != NULL && receive_run(stigmergy, run, messages, encoded, types, relay, stats) == 0;
+                Py_XDECREF(stigmergy);
+                i += PyTuple_GET_SIZE(PyTuple_GET_ITEM(run, 2));
+                r++;
+                continue;
+            }
+            ok = handle_message(PyTuple_GET_ITEM(messages, i), encoded, i, sender, args) == 0;
+            i++;
+        }
+        Py_XDECREF(encoded);
+        Py_DECREF(packet);
+        if (!ok)
+            return NULL;
+    }
+    return PyLong_FromSsize_t(received);
+}
+
 static PyMethodDef methods[] = {
     {"put_lane", (PyCFunction)(void (*)(void))put_lane, METH_FASTCALL, put_lane_doc},
     {"store_newer", (PyCFunction)(void (*)(void))store_newer, METH_FASTCALL, store_newer_doc},
@@ -753,6 +1037,8 @@ static PyMethodDef methods[] = {
     {"take_fitting", (PyCFunction)(void (*)(void))take_fitting, METH_FASTCALL, take_fitting_doc},
     {"put_columns", (PyCFunction)(void (*)(void))put_columns, METH_FASTCALL, put_columns_doc},
     {"message_bytes", (PyCFunction)message_bytes, METH_O, message_bytes_doc},
+    {"accept_packets", (PyCFunction)(void (*)(void))accept_packets, METH_FASTCALL, accept_packets_doc},
+    {"handle_messages", (PyCFunction)(void (*)(void))handle_messages, METH_FASTCALL, handle_messages_doc},
     {NULL, NULL, 0, NULL},
 };
 
@@ -767,7 +1053,16 @@ static struct PyModuleDef speedups = {
 PyMODINIT_FUNC PyInit__speedups(void)
 {
     time_name = PyUnicode_InternFromString("time");
-    if (time_name == NULL || PyType_Ready(&EntryReaderType) < 0 || PyType_Ready(&MessageBytesType) < 0)
+    entries_name = PyUnicode_InternFromString("entries");
+    present_name = PyUnicode_InternFromString("present");
+    vid_name = PyUnicode_InternFromString("vid");
+    receive_put_name = PyUnicode_InternFromString("receive_put");
+    receive_query_name = PyUnicode_InternFromString("receive_query");
+    receive_from_conflict_name = PyUnicode_InternFromString("receive_from_conflict");
+    dropped_oversize_name = PyUnicode_InternFromString("messages_dropped_oversize");
+    not_encoded = PyTuple_Pack(1, Py_None);
+    if (time_name == NULL || entries_name == NULL || present_name == NULL || vid_name == NULL || receive_put_name == NULL
+        || receive_query_name == NULL || receive_from_conflict_name == NULL || dropped_oversize_name == NULL || not_encoded == NULL || PyType_Ready(&EntryReaderType) < 0 || PyType_Ready(&MessageBytesType) < 0)
         return NULL;
     PyObject *module = PyModule_Create(&speedups);
     if (module == NULL)

@@ -13,6 +13,7 @@ clock, no I/O, no shared state with other robots.
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 import traceback
@@ -21,18 +22,10 @@ from typing import Any, Iterable, NamedTuple
 
 import numpy as np
 
-from swarmrt.runtime.messages import (
-    Broadcast,
-    MalformedPacket,
-    Message,
-    Packet,
-    StigPut,
-    StigQuery,
-    UnsendableValue,
-    decode_packet,
-)
+from swarmrt.runtime.messages import MalformedPacket, Message, Packet, UnsendableValue, decode_packet
 from swarmrt.runtime.neighbors import Neighbor, Neighbors
 from swarmrt.runtime.outbox import MessageTooLarge, Outbox
+from swarmrt.runtime import receive  # its functions are looked up at each call: speedups.python_path() swaps them
 from swarmrt.runtime.script import Script
 from swarmrt.runtime.step_limit import StepLimit
 from swarmrt.runtime.stigmergy import VirtualStigmergy
@@ -40,8 +33,7 @@ from swarmrt.runtime.swarms import Swarm, Swarms
 from swarmrt.seeding import generator
 from swarmrt.commands import STOP, Command, Sensors, Velocity, Wheels
 
-_new_tuple = tuple.__new__  # a named tuple from a tuple of exactly its fields
-_NOT_ENCODED = (None,)
+_decode_lazily = functools.partial(decode_packet, lazy=True)  # builds only the PUTs a robot stores
 _LOGGABLE = frozenset({int, float, str, bool})  # what robot.log keeps as it is
 
 
@@ -202,67 +194,12 @@ class RobotRuntime:
 
     def _process(self, inbox: Iterable[Delivery]) -> None:
         """Rebuild the neighbor table from the packets heard, then handle their messages, packet by packet, in order."""
-        accepted: list[Packet] = []  # each from the robot it names (sender)
-        table: dict[int, Neighbor] = {}
-        for sender, distance, azimuth, _sent, _arrival, packet in inbox:
-            if not isinstance(packet, Packet):
-                try:
-                    packet = decode_packet(packet, lazy=True)  # builds only the PUTs this robot stores
-                except MalformedPacket:
-                    self.stats["packets_malformed"] += 1
-                    continue
-            if packet.sender != sender:
-                self.stats["packets_malformed"] += 1  # a robot may only speak as itself
-                continue
-            table[sender] = _new_tuple(Neighbor, (sender, distance, azimuth))
-            accepted.append(packet)
+        accepted, table, malformed = receive.accept_packets(inbox, _decode_lazily, MalformedPacket, Packet, Neighbor)
+        if malformed:  # a counter that never moved stays out of the stats
+            self.stats["packets_malformed"] += malformed
         self.neighbors.rebuild(table)
-        stigmergies = self.stigmergies
-        listeners = self.neighbors.listeners
-        messages_received = 0
-        for sender, _seq, _time, messages, encoded, puts in accepted:
-            count = len(messages)
-            messages_received += count
-            encoded = encoded or _NOT_ENCODED * count
-            # Each run of PUTs (Packet.puts) in bulk, the other messages one by one: here rather
-            # than in a call per stretch of them, as most packets have a broadcast or two besides.
-            runs = iter(puts or ())
-            run = next(runs, None)
-            i = 0
-            while i < count:
-                if run is not None and i == run[1]:
-                    stigmergy = stigmergies.get(run[0])
-                    if stigmergy is None:
-                        stigmergy = self.stigmergy(run[0])
-                    stigmergy.receive_run(run, messages, encoded)
-                    i += len(run[2])
-                    run = next(runs, None)
-                    continue
-                message = messages[i]
-                kind = type(message)
-                if kind is Broadcast:
-                    topic, value = message
-                    listener = listeners.get(topic)
-                    if listener is not None:
-                        listener(topic, value, sender)
-                elif kind is StigPut:
-                    vid, key, _value, timestamp, writer, _origin_time = message
-                    stigmergy = stigmergies.get(vid)
-                    if stigmergy is None:
-                        stigmergy = self.stigmergy(vid)
-                    # Most PUTs are copies of what this robot has (Buzz floods every one on): an older
-                    # timestamp, or the same timestamp and writer, changes nothing and is skipped here.
-                    local = stigmergy.entries.get(key)
-                    if local is None or local[1] < timestamp or (local[1] == timestamp and local[2] != writer):
-                        stigmergy.receive_put(message, encoded[i])
-                elif kind is StigQuery:
-                    stigmergy = stigmergies.get(message.vid)
-                    if stigmergy is None:
-                        stigmergy = self.stigmergy(message.vid)
-                    stigmergy.receive_query(message)
-                else:
-                    self.swarms.receive(message, sender)
-                i += 1
+        messages_received = receive.handle_messages(accepted, receive.MESSAGE_TYPES, self.stigmergies, self.stigmergy,
+                                                    self.neighbors.listeners, self.swarms.receive, self.relay, self.stats)
         self.stats["packets_received"] += len(accepted)
         self.stats["messages_received"] += messages_received
 

@@ -101,10 +101,10 @@ class VirtualStigmergy:
     def __init__(self, vid: int, host: Host) -> None:
         self.vid = vid
         self._host = host
-        # Read by the runtime's receive loop to skip copies of what this robot already has;
-        # written only through _store, which keeps the count of present (not removed) keys.
+        # Read by the runtime's receive loop to skip copies of what this robot already has; written
+        # only by storing (_store, a received run's store_newer), which keeps `present` with it.
         self.entries: dict[int | str, Entry] = {}
-        self._present = 0
+        self.present = 0  # how many keys have a value (are not removed): size()
         self._on_conflict: ConflictRule = default_conflict_winner
         self._on_conflict_lost: Callable[[int | str, Entry], None] | None = None
         self._forwarded_queries: dict[tuple[int, int], int] = {}
@@ -153,10 +153,10 @@ class VirtualStigmergy:
         return _new_tuple(EntryInfo, entry + (self._host.time - entry[3],))
 
     def size(self) -> int:
-        return self._present
+        return self.present
 
     def keys(self) -> list[int | str]:
-        if self._present == len(self.entries):  # no removed keys
+        if self.present == len(self.entries):  # no removed keys
             return list(self.entries)
         return [key for key, entry in self.entries.items() if entry.value is not None]
 
@@ -200,31 +200,37 @@ class VirtualStigmergy:
 
         The same as `receive_put` on each in order, in bulk: `store_newer` stores the newer
         entries from the run's keys and entries alone, and the host relays them, up to the
-        first conflict (same timestamp, another writer). A conflict's rules may write other
-        keys, so from there on the run is handled one by one. A lazy run (no `entries`: its
-        messages are raw PUTs) has its StigPut and Entry built for the PUTs stored only.
+        first conflict (same timestamp, another writer); `receive_from_conflict` does the rest.
+        A lazy run (no `entries`: its messages are raw PUTs) has its StigPut and Entry built for
+        the PUTs stored only. (The C receive path, `receive.handle_messages`, does this itself.)
         """
         _vid, start, keys, timestamps, entries = run
         if entries is None:  # lazy: the run's messages are raw PUTs, built here as stored
             raw = messages[start:start + len(keys)]
             stop, present_change, stored, stored_entries = store_newer(self.entries, keys, timestamps, raw, Entry)
-            put_type = StigPut
         else:
             stop, present_change, stored, stored_entries = store_newer(self.entries, keys, timestamps, entries)
-            put_type = None
-        self._present += present_change
+        self.present += present_change
         if stored:
-            dropped = self._host.relay(self.vid, keys, stored, start, messages, encoded, stored_entries, put_type)
+            dropped = self._host.relay(self.vid, keys, stored, start, messages, encoded, stored_entries,
+                                       StigPut if entries is None else None)
             if dropped:  # a counter that never moved stays out of the stats, as with the host's send
                 self._host.stats["messages_dropped_oversize"] += dropped
         if stop < len(keys):
-            remote = _new_tuple(Entry, raw[stop][3:]) if entries is None else entries[stop]
-            self._conflict(keys[stop], self.entries[keys[stop]], remote)
-            for j in range(stop + 1, len(keys)):
-                if entries is None:  # receive_put builds the entry from the message
-                    self.receive_put(_new_tuple(StigPut, raw[j][1:]), encoded[start + j])
-                else:
-                    self.receive_put(messages[start + j], encoded[start + j], entries[j])
+            self.receive_from_conflict(run, messages, encoded, stop)
+
+    def receive_from_conflict(self, run: PutRun, messages: tuple[Message, ...], encoded: Sequence[bytes | None], stop: int) -> None:
+        """The rest of a run from its PUT `stop` on, the first in conflict with what this robot holds
+        (stored up to there): a conflict's rules may write other keys, so from there one by one."""
+        _vid, start, keys, _timestamps, entries = run
+        raw = messages[start:start + len(keys)] if entries is None else None
+        remote = _new_tuple(Entry, raw[stop][3:]) if entries is None else entries[stop]
+        self._conflict(keys[stop], self.entries[keys[stop]], remote)
+        for j in range(stop + 1, len(keys)):
+            if entries is None:  # receive_put builds the entry from the message
+                self.receive_put(_new_tuple(StigPut, raw[j][1:]), encoded[start + j])
+            else:
+                self.receive_put(messages[start + j], encoded[start + j], entries[j])
 
     def receive_query(self, message: StigQuery) -> None:
         remote = Entry._make(message[2:6])
@@ -252,7 +258,7 @@ class VirtualStigmergy:
     def _store(self, key: int | str, entry: Entry, replaced: Entry | None) -> None:
         """Set key's entry (replacing `replaced`, the current one or None) and keep the present-key count."""
         self.entries[key] = entry
-        self._present += (entry.value is not None) - (replaced is not None and replaced.value is not None)
+        self.present += (entry.value is not None) - (replaced is not None and replaced.value is not None)
 
     def _store_and_flood(self, key: int | str, entry: Entry) -> None:
         self._store(key, entry, self.entries.get(key))
