@@ -59,6 +59,23 @@ static PyObject *named_slice(PyTypeObject *type, PyObject *put, Py_ssize_t first
     return made;
 }
 
+/* A new tuple of `size` items, taking the reference of each; NULL, with every item released, if an item
+ * is NULL (its error set) or the tuple cannot be made. Cheaper than Py_BuildValue, which parses its format. */
+static PyObject *tuple_taking(Py_ssize_t size, PyObject **items)
+{
+    PyObject *tuple = PyTuple_New(size);
+    for (Py_ssize_t i = 0; tuple != NULL && i < size; i++)
+        if (items[i] == NULL)
+            Py_CLEAR(tuple);
+    for (Py_ssize_t i = 0; i < size; i++) {
+        if (tuple != NULL)
+            PyTuple_SET_ITEM(tuple, i, items[i]);
+        else
+            Py_XDECREF(items[i]);
+    }
+    return tuple;
+}
+
 PyDoc_STRVAR(put_lane_doc,
 "put_lane(raw_messages, put_type, entry_type) -> (start, stop, puts, vids, keys, timestamps, entries) | None\n\n"
 "A packet's PUTs, when they are one block raw_messages[start:stop] of valid PUTs: each as a put_type\n"
@@ -117,7 +134,7 @@ static PyObject *put_lane(PyObject *module, PyObject *const *args, Py_ssize_t na
         PyTuple_SET_ITEM(puts, i, message);
         PyTuple_SET_ITEM(entries, i, entry);
     }
-    return Py_BuildValue("(nnNNNNN)", start, stop, puts, vids, keys, timestamps, entries);
+    return tuple_taking(7, (PyObject *[]){PyLong_FromSsize_t(start), PyLong_FromSsize_t(stop), puts, vids, keys, timestamps, entries});
 fail:
     Py_XDECREF(puts);
     Py_XDECREF(vids);
@@ -236,7 +253,7 @@ static PyObject *store_newer(PyObject *module, PyObject *const *args, Py_ssize_t
             present += PyTuple_GET_ITEM(given, entry_type != NULL ? 3 : 0) != Py_None;
         }
     }
-    return Py_BuildValue("(nnNN)", i, present, indices, made);
+    return tuple_taking(4, (PyObject *[]){PyLong_FromSsize_t(i), PyLong_FromSsize_t(present), indices, made});
 fail:
     Py_XDECREF(indices);
     Py_XDECREF(made);
@@ -420,7 +437,7 @@ static PyObject *take_fitting(PyObject *module, PyObject *const *args, Py_ssize_
             if (PyDict_DelItem(lane, PyList_GET_ITEM(keys, i)) < 0)
                 goto fail;
     Py_DECREF(keys);
-    return Py_BuildValue("(nN)", room, items);
+    return tuple_taking(2, (PyObject *[]){PyLong_FromSsize_t(room), items});
 fail:
     Py_XDECREF(keys);
     Py_XDECREF(items);
@@ -466,7 +483,7 @@ static PyObject *put_columns(PyObject *module, PyObject *const *args, Py_ssize_t
             PyTuple_SET_ITEM(columns[c], i, fields[c]);
         }
     }
-    return Py_BuildValue("(NNNN)", columns[0], columns[1], columns[2], columns[3]);
+    return tuple_taking(4, columns);
 }
 
 /* -- MessageBytes: each message's wire bytes, sliced from a decoded packet ---------------- */
@@ -817,7 +834,7 @@ static PyObject *accept_packets(PyObject *module, PyObject *const *args, Py_ssiz
             goto fail;
     }
     Py_DECREF(inbox);
-    return Py_BuildValue("(NNn)", accepted, table, malformed);
+    return tuple_taking(3, (PyObject *[]){accepted, table, PyLong_FromSsize_t(malformed)});
 fail:
     Py_DECREF(inbox);
     Py_XDECREF(accepted);
