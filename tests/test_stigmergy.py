@@ -516,3 +516,26 @@ def test_a_rule_made_winner_is_held_and_sent_frozen_and_bad_fields_stop_the_robo
     probe.robot.stigmergy(VID).onconflict(lambda k, local, remote: Entry("x", 1.5, 7, 0.0))
     probe.receive(StigPut(VID, "k", "other", 1, 8, 0.5))
     assert "timestamp 1.5" in probe.runtime.failure
+
+
+def test_a_stigmergy_id_is_a_plain_int_whatever_was_made_before(tmp_path):
+    from enum import IntEnum
+
+    class Channel(IntEnum):
+        ONE = 1
+
+    probe = Probe(tmp_path)
+    made = []
+    probe.step(action=lambda robot: made.extend([robot.stigmergy(1), robot.stigmergy(1), robot.stigmergy(Channel.ONE)]))
+    assert made[0] is made[1] is made[2] and type(made[0].vid) is int
+    for vid in (True, 1.0, "1", None):  # True == 1 and hashes as 1: refused all the same
+        errors = []
+
+        def ask(robot, vid=vid):
+            try:
+                robot.stigmergy(vid)
+            except TypeError as error:
+                errors.append(str(error))
+
+        probe.step(action=ask)
+        assert errors == [f"stigmergy id must be an int, got {type(vid).__name__}"]

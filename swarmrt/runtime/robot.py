@@ -174,6 +174,10 @@ class RobotRuntime:
         return self._query_serial
 
     def stigmergy(self, vid: int) -> VirtualStigmergy:
+        if type(vid) is int:  # the usual call: a plain int, and one this robot already has
+            stigmergy = self.stigmergies.get(vid)
+            if stigmergy is not None:
+                return stigmergy
         if not isinstance(vid, int) or isinstance(vid, bool):
             raise TypeError(f"stigmergy id must be an int, got {type(vid).__name__}")
         if vid not in self.stigmergies:
