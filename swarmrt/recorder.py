@@ -9,12 +9,13 @@ they happen, plus one `Frame` of ground truth per control step.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import sys
 from dataclasses import dataclass
 from operator import itemgetter
 from pathlib import Path
-from typing import Any, Mapping, Protocol, TextIO
+from typing import Any, Iterator, Mapping, Protocol, TextIO
 
 import numpy as np
 
@@ -149,17 +150,49 @@ class Recorder:
         picked = [(t, v) for t, r, n, v in self.rows if n == name and r == robot]
         return [t for t, _ in picked], [v for _, v in picked]
 
+    def _strings(self, values_too: bool) -> set[str]:
+        """The distinct metric names, and string values if `values_too`."""
+        names = set(map(itemgetter(2), self.rows))
+        return names | {value for _, _, _, value in self.rows if type(value) is str} if values_too else names
+
     def write(self, out_dir: str | Path, summary: dict[str, Any]) -> None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         with open(out / "metrics.csv", "w", newline="") as handle:
             writer = csv.writer(handle)
             writer.writerow(["time", "robot", "name", "value"])
-            # The csv module writes a float as repr() and None as "": rows of these types need no converting.
-            times, values = set(map(type, map(itemgetter(0), self.rows))), set(map(type, map(itemgetter(3), self.rows)))
-            as_they_are = times <= {float, int} and values <= {float, int, bool, str}
-            writer.writerows(self.rows if as_they_are else map(_csv_row, self.rows))
+            # The csv module writes a float as repr() and None as "": rows of these types need no converting,
+            # and those whose strings need no quoting either are formatted without it (`_csv_lines`).
+            times, robots, values = (set(map(type, map(itemgetter(field), self.rows))) for field in (0, 1, 3))
+            if not (times <= {float, int} and values <= {float, int, bool, str}):
+                writer.writerows(map(_csv_row, self.rows))
+            elif robots <= {int, type(None)} and _unquoted(self._strings(str in values)):
+                handle.writelines(_csv_lines(self.rows))
+            else:
+                writer.writerows(self.rows)
         (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+
+
+def _unquoted(strings: set[str]) -> bool:
+    """Whether csv.writer writes each of these strings as it is (none holds a delimiter, quote or line break)."""
+    written = io.StringIO()
+    csv.writer(written).writerow(strings)
+    return written.getvalue() == ",".join(strings) + "\r\n"
+
+
+def _csv_lines(rows: list[tuple[float, int | None, str, Any]]) -> Iterator[str]:
+    """Rows of plain types whose strings need no quoting, as csv.writer writes them (str() of each field, None
+    as ""), formatted in C without csv.writer's look at every character of every field: ~10 -> ~7 k instructions
+    a row, most of the rest float repr()."""
+    written, text = None, ""
+    for time, robot, name, value in rows:
+        if time is not written:  # the rows of one metrics() call share their time object: one repr() for them
+            written, text = time, repr(time)
+        yield _SWARM_LINE % (text, name, value) if robot is None else _ROBOT_LINE % (text, robot, name, value)
+
+
+_ROBOT_LINE = "%s,%s,%s,%s\r\n"
+_SWARM_LINE = "%s,,%s,%s\r\n"
 
 
 def _csv_row(row: tuple[float, int | None, str, Any]) -> tuple[str, int | str, str, Any]:
