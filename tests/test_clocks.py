@@ -152,3 +152,27 @@ def test_one_robots_slots_are_the_swarms_slots_for_it(run_options) -> None:
     steps, index = clocks.next_steps(robots, times)
     assert [clocks.next_step(int(r), float(t)) for r, t in zip(robots, times)] == steps.tolist()
     assert [clocks.step_time(int(r), int(k)) for r, k in zip(robots, steps)] == (index / (clocks.rate * clocks.grid)).tolist()
+
+
+@pytest.mark.parametrize("run_options", [{}, {"clock_phase": "random"}, {"clock_phase": "random", "clock_drift": 80.0}],
+                         ids=["aligned", "phases", "phases and drift"])
+def test_grouping_by_next_step_is_next_steps_grouped(run_options) -> None:
+    """`by_next_step` (with aligned clocks from the earliest and latest time alone, when they share
+    a step) puts each robot where `next_steps` puts it, whether the times fall in one step or in several."""
+    clocks = RobotClocks(validate({"run": {"robots": 6, "seed": 9, **run_options}, "world": {"kind": "pymunk"}}))
+    rng = np.random.default_rng(5)
+    spreads = [0.0, 1e-12, 0.03, 0.25, 3.0]
+    starts = [2.0, 2.0999999999, 4.1 - 1e-10, 7.3]  # with aligned clocks: on a step, just below one, within the tolerance
+    cases = [(robots, start + spread * rng.random(40)) for robots in (rng.integers(0, 6, 40), np.full(40, 2))
+             for start in starts for spread in spreads]
+    for robots, times in cases:
+        _, index = clocks.next_steps(robots, times)
+        expected = {point: (index == point).tolist() for point in np.unique(index).tolist()}
+        grouped = clocks.by_next_step(robots, times)
+        assert [point for point, _ in grouped] == sorted(expected)
+        for point, chosen in grouped:
+            mask = np.zeros(40, dtype=bool)
+            mask[chosen] = True
+            assert mask.tolist() == expected[point]
+    several = sum(len(clocks.by_next_step(robots, times)) > 1 for robots, times in cases)
+    assert 0 < several < len(cases)  # both cases: one step for all and several

@@ -248,3 +248,59 @@ def test_a_run_collects_garbage_less_often_and_restores_the_collector_after(tmp_
         assert gc.get_threshold() == (123, before[1], before[2])
     finally:
         gc.set_threshold(*before)
+
+
+# Every robot broadcasts its step number, logs what it heard in the order it heard it, where its
+# neighbours are, and wanders.
+INBOX = """
+heard = []
+
+def init(robot):
+    robot.neighbors.listen("k", lambda topic, value, sender: heard.append(f"{sender}:{value}"))
+
+def step(robot):
+    robot.log("heard", ",".join(heard))
+    heard.clear()
+    for n in robot.neighbors:
+        robot.log(f"d{n.id}", n.distance)
+        robot.log(f"a{n.id}", n.azimuth)
+    robot.neighbors.broadcast("k", robot.step_count)
+    vx, vy = robot.rng.uniform(-0.2, 0.2, 2)
+    robot.set_velocity(vx, vy)
+"""
+
+
+@pytest.mark.parametrize("tree", [
+    {"run": {"robots": 8, "duration": 3.0, "seed": 2}, "link": {"loss": 0.2, "range_noise": 0.01, "bearing_noise": 0.02}},
+    {"run": {"robots": 8, "duration": 3.0, "seed": 2}, "link": {"latency": 0.03, "delay": {"max": 0.25, "variable": True}}},
+    {"run": {"robots": 8, "duration": 3.0, "seed": 2, "clock_phase": "random"}, "link": {"delay": {"max": 0.25, "variable": True}}},
+], ids=["aligned", "aligned with delays", "phases with delays"])
+def test_the_shortcuts_of_aligned_clocks_and_of_no_jitter_give_the_general_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                                               tree: dict) -> None:
+    """Aligned clocks step every robot at every point without searching for who steps; without
+    jitter each inbox is sorted by receiver alone. The general search and sort give the same run."""
+    import swarmrt.drivers.lockstep as lockstep
+
+    def recorded(general: bool) -> tuple[list, dict]:
+        sim = LockstepSim(make_script(tmp_path, INBOX), validate(tree), Recorder(events_to=None))
+        assert sim._all_step_together == (tree["run"].get("clock_phase", "aligned") == "aligned")
+        if general:
+            sim._all_step_together = False
+        summary = sim.run(progress=False)
+        for volatile in ("wall_time", "robot_steps_per_s"):
+            summary.pop(volatile)
+        return sim.recorder.rows, summary
+
+    shortcut = recorded(general=False)
+    inbox_order = lockstep._inbox_order
+    mixed = []  # inboxes with deliveries sent at different times: their order needs the arrivals
+
+    def general_order(receivers: np.ndarray, arrivals: np.ndarray, in_arrival_order: bool) -> np.ndarray:
+        order = inbox_order(receivers, arrivals, in_arrival_order=False)
+        sorted_receivers, sorted_arrivals = receivers[order], arrivals[order]
+        mixed.append(bool(((sorted_receivers[1:] == sorted_receivers[:-1]) & (sorted_arrivals[1:] != sorted_arrivals[:-1])).any()))
+        return order
+
+    monkeypatch.setattr(lockstep, "_inbox_order", general_order)
+    assert recorded(general=True) == shortcut
+    assert any(mixed) == ("clock_phase" in tree["run"])

@@ -98,6 +98,23 @@ class RobotClocks:
             index = np.where(late, self.grid_index(robots, k), index)
         return k, index
 
+    def by_next_step(self, robots: np.ndarray, t: np.ndarray) -> list[tuple[int, slice | np.ndarray]]:
+        """`robots` (non-empty) grouped by the grid index of their first step strictly after their
+        `t` (`next_steps`): (grid index, which of them: a boolean mask, or slice(None) for all),
+        ascending."""
+        if self.grid == 1:
+            # Aligned: every robot's step k is grid index k and the next one follows from the time
+            # alone, never decreasing with it, so when the earliest and the latest time share it,
+            # every time does (two reductions, not next_steps' dozen array operations).
+            first = self.next_step(0, float(np.minimum.reduce(t)))
+            if first == self.next_step(0, float(np.maximum.reduce(t))):
+                return [(first, slice(None))]
+        _, index = self.next_steps(robots, t)
+        first, last = int(np.minimum.reduce(index)), int(np.maximum.reduce(index))
+        if first == last:
+            return [(first, slice(None))]
+        return [(point, index == point) for point in np.unique(index).tolist()]
+
     def next_step(self, robot: int, t: float) -> int:
         """The first k whose step time is strictly after `t` (`next_steps` for one robot, in Python floats)."""
         limit = t * self.rate * self.grid + _TOLERANCE

@@ -124,6 +124,9 @@ class LockstepSim:
         robots = np.arange(len(self.ids))
         self._next_k = np.zeros(len(self.ids), dtype=np.int64)  # each robot's next step number
         self._next_at = self.clocks.grid_index(robots, self._next_k)  # and its grid point
+        # Aligned clocks: every robot takes its step k at grid point k, so who steps needs no search.
+        self._all_step_together = self.clocks.grid == 1
+        self._robot_rows = robots.tolist()
         self._world_at = 0  # grid point the world has reached
         self._links: list[np.ndarray] = []  # deliveries since the last frame
         self._commands: dict[int, Any] = {}
@@ -150,6 +153,8 @@ class LockstepSim:
         point = start
         while point < end:
             self._step_point(point, record=point == start)
+            if point + 1 == end:  # the tick's last grid point (with aligned clocks, its only one)
+                break
             following = int(self._next_at.min())
             point = following if following > point else point + 1
         self.step_index += 1
@@ -164,13 +169,13 @@ class LockstepSim:
         poses = world.poses()
         due = self._due(point, poses)
         if self.recorder.sinks:  # only a sink draws them
-            self._links.append(np.column_stack((due[1], due[0])))
-        stepping = np.flatnonzero(self._next_at == point)
-        steps = self._next_k[stepping].tolist()
-        times = list(map(self.clocks.clock, stepping.tolist(), steps))
+            links = np.empty((len(due[0]), 2), dtype=np.int64)  # (sender, receiver) rows; np.column_stack costs twice this
+            links[:, 0], links[:, 1] = due[1], due[0]
+            self._links.append(links)
+        stepping, steps, times = self._stepping(point)
         packets: dict[int, bytes | None] = {}
         commands = {}
-        for time, (i, packet, command, failure, logs) in zip(times, self._step_robots(stepping.tolist(), steps, times, due)):
+        for time, (i, packet, command, failure, logs) in zip(times, self._step_robots(stepping, steps, times, due)):
             robot_id = self.ids[i]
             packets[i] = packet
             commands[robot_id] = command
@@ -178,8 +183,6 @@ class LockstepSim:
                 self._report_failure(now, robot_id, failure)
             if logs:
                 self.recorder.metrics(time, robot_id, dict(logs))
-        self._next_k[stepping] += 1
-        self._next_at[stepping] = self.clocks.grid_index(stepping, self._next_k[stepping])
         self._schedule(now, packets, poses)
         world.apply(commands)
         self._commands.update(commands)
@@ -200,6 +203,20 @@ class LockstepSim:
         self._unrecorded = (frame, now, poses, radio | world.metrics())
         if self._robot_workers is None:
             self._record_swarm()
+
+    def _stepping(self, point: int) -> tuple[list[int], list[int], list[float]]:
+        """The robots stepping at grid point `point` (ascending), their step numbers and their
+        clocks' readings; each one's next step moves on."""
+        clocks = self.clocks
+        if self._all_step_together:
+            self._next_k += 1
+            self._next_at += 1
+            return self._robot_rows, [point] * len(self._robot_rows), [clocks.clock(0, point)] * len(self._robot_rows)
+        rows = np.flatnonzero(self._next_at == point)
+        stepping, steps = rows.tolist(), self._next_k[rows].tolist()
+        self._next_k[rows] += 1
+        self._next_at[rows] = clocks.grid_index(rows, self._next_k[rows])
+        return stepping, steps, list(map(clocks.clock, stepping, steps))
 
     def _record_swarm(self) -> None:
         """The frame and swarm metrics of the last record point, if not yet recorded. With
@@ -307,11 +324,7 @@ class LockstepSim:
             refs = [packets[i] if self.decode else self.runtimes[i].sent for i in sender_list]
         if out.receiver.size == 0:
             return
-        _, due = self.clocks.next_steps(out.receiver, out.arrival)
-        first, last = int(due.min()), int(due.max())
-        # Usually every delivery is due at one grid point (no jitter or per-robot delay): no masks then.
-        for point in [first] if first == last else np.unique(due).tolist():
-            chosen = slice(None) if first == last else due == point
+        for point, chosen in self.clocks.by_next_step(out.receiver, out.arrival):
             pending = self._pending[point]
             pending.senders.append(out.sender[chosen])
             pending.receivers.append(out.receiver[chosen])
@@ -327,13 +340,29 @@ class LockstepSim:
             empty = np.empty(0, dtype=np.int64)
             nothing = np.empty(0)
             return empty, empty, nothing, nothing, nothing, nothing, np.empty(0, dtype=np.int64) if self._robot_workers else []
-        senders = np.concatenate(pending.senders)
-        receivers = np.concatenate(pending.receivers)
-        arrivals = np.concatenate(pending.arrivals)
-        sent = np.repeat(pending.sent, list(map(len, pending.senders)))
-        packets = pending.packets[0] if len(pending.packets) == 1 else [p for chunk in pending.packets for p in chunk]
+        if len(pending.senders) == 1:  # usually (no per-robot delays): nothing to join
+            senders, receivers, arrivals, packets = pending.senders[0], pending.receivers[0], pending.arrivals[0], pending.packets[0]
+        else:
+            senders = np.concatenate(pending.senders)
+            receivers = np.concatenate(pending.receivers)
+            arrivals = np.concatenate(pending.arrivals)
+            packets = [p for chunk in pending.packets for p in chunk]
         distances, azimuths = self.link.measure(senders, receivers, poses)
-        order = np.lexsort((arrivals, receivers))  # each inbox in arrival order
+        order = _inbox_order(receivers, arrivals, in_arrival_order=self.config.link.jitter == 0)
         self.counters["delivered"] += len(order)
+        if len(pending.sent) == 1:  # one send time for all: no need to order them
+            sent = np.full(len(order), pending.sent[0])
+        else:
+            sent = np.repeat(pending.sent, list(map(len, pending.senders)))[order]
         packets = np.asarray(packets, dtype=np.int64)[order] if self._robot_workers else list(map(packets.__getitem__, order.tolist()))
-        return receivers[order], senders[order], distances[order], azimuths[order], sent[order], arrivals[order], packets
+        return receivers[order], senders[order], distances[order], azimuths[order], sent, arrivals[order], packets
+
+
+def _inbox_order(receivers: np.ndarray, arrivals: np.ndarray, in_arrival_order: bool) -> np.ndarray:
+    """The order that sorts deliveries by receiver, then arrival, ties as they come. When the
+    deliveries of each receiver already come in arrival order (`in_arrival_order`), by receiver
+    alone: without jitter a delivery arrives at send time + latency + its receiver's delay, and the
+    deliveries due at one point are scheduled in send-time order (a stable sort costs half a lexsort)."""
+    if in_arrival_order:
+        return receivers.argsort(kind="stable")
+    return np.lexsort((arrivals, receivers))
