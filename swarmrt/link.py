@@ -67,13 +67,17 @@ class LinkModel:
         # take: ndarray's fast path for gathering rows, a fraction of fancy indexing's cost on small arrays.
         slot, receiver = _pairs_in_range(positions.take(senders, axis=0), positions, self.config.range, senders)
         in_range = slot.size
-        if self.config.loss > 0:  # U[0, 1) >= 0 always: with no loss, every delivery stays
+        if self.config.loss > 0:
             delivered = self._rng.random(in_range) >= self.config.loss
             slot, receiver = slot[delivered], receiver[delivered]
+            jitter = self._rng.random(slot.size)
         else:
-            self._rng.random(in_range)  # drawn all the same, so the stream does not depend on `loss`
-        # In place, in an order that adds the same numbers: (send time + latency) + jitter + delay.
-        arrival = self._rng.uniform(0.0, self.config.jitter, slot.size)
+            # U[0, 1) >= 0 always: every delivery stays. The loss draw is drawn all the same, so that
+            # the stream does not depend on `loss`; with the jitter's, it is one draw.
+            jitter = self._rng.random(2 * in_range)[in_range:]
+        # U(0, jitter) as Generator.uniform computes it (0 + jitter U) from the same draws, then, in
+        # place, in an order that adds the same numbers: (send time + latency) + jitter + delay.
+        arrival = jitter * self.config.jitter
         arrival += (send_times.take(slot) if send_times.ndim else send_times) + self.config.latency
         arrival += self.receive_delay.take(receiver)
         return Transmissions(
@@ -99,13 +103,20 @@ class LinkModel:
             raise ValueError(f"senders and receivers must be 1-D and of equal length, got {senders.shape} and {receivers.shape}")
         receiver_poses = poses.take(receivers, axis=0)
         offset = poses.take(senders, axis=0) - receiver_poses
-        distance = np.hypot(offset[:, 0], offset[:, 1])
-        heading = np.arctan2(offset[:, 1], offset[:, 0]) - receiver_poses[:, 2]
-        # One draw for both noises: the same numbers, in the same order, as two draws of n.
-        noise = self._rng.standard_normal(2 * distance.size)
-        measured_range = np.maximum(distance + self.config.range_noise * noise[:distance.size], 0.0)
-        measured_bearing = wrap_angle(heading + self.config.bearing_noise * noise[distance.size:])
-        return measured_range, measured_bearing
+        dx, dy = offset[:, 0], offset[:, 1]
+        distance = np.hypot(dx, dy)
+        heading = np.arctan2(dy, dx) - receiver_poses[:, 2]
+        # One draw for both noises: the same numbers, in the same order, as two draws of n. It is
+        # drawn even without noise, so the stream goes on alike. Then a zero noise adds nothing: it
+        # would add +-0 to a distance >= 0 kept by the maximum, and to a bearing whose wrapping
+        # starts with pi - bearing, where -0 and +0 give the same float.
+        n = distance.size
+        noise = self._rng.standard_normal(2 * n)
+        if self.config.range_noise:
+            distance = np.maximum(distance + self.config.range_noise * noise[:n], 0.0)
+        if self.config.bearing_noise:
+            heading += self.config.bearing_noise * noise[n:]
+        return distance, wrap_angle(heading)
 
 
 # Below this many sender-robot pairs a dense distance matrix beats building KD-trees

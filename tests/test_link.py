@@ -235,3 +235,32 @@ def test_range_noise_is_drawn_before_bearing_noise():
     noise = np.random.default_rng(4).standard_normal(4)  # range noise for both deliveries, then bearing noise
     np.testing.assert_array_equal(measured_range, np.maximum(np.array([3.0, 4.0]) + noise[:2], 0.0))
     np.testing.assert_array_equal(measured_bearing, wrap_angle(np.array([0.0, np.pi / 2]) + noise[2:]))
+
+
+def test_jitter_is_what_generator_uniform_draws_after_the_loss_draw():
+    positions = np.random.default_rng(5).uniform(0, 0.5, (6, 2))
+    for loss in (0.0, 0.3):
+        out = make_link(6, seed=3, jitter=0.07, latency=0.03, loss=loss).transmissions(np.arange(6), positions, 1.25)
+        rng = np.random.default_rng(3)
+        kept = rng.random(6 * 5) >= loss  # every other robot is in range
+        assert kept.sum() == out.slot.size
+        expected = rng.uniform(0.0, 0.07, out.slot.size) + (1.25 + 0.03) + 0.0  # (jitter + send time + latency) + delay
+        assert out.arrival.tobytes() == expected.tobytes()
+
+
+def test_without_noise_the_noise_is_drawn_and_adds_nothing():
+    # Bit for bit what adding zero times the noise gives, -0.0 bearings included (a sender straight
+    # ahead at y = -0.0), and the stream goes on as with noise.
+    poses = np.array([[0.0, 0.0, 0.0], [1.0, -0.0, 0.0], [0.3, 0.4, 2.0], [0.0, 0.0, -3.0]])
+    senders, receivers = np.array([1, 2, 3, 0, 1]), np.array([0, 0, 0, 3, 2])
+    quiet = make_link(4, seed=6)
+    measured_range, measured_bearing = quiet.measure(senders, receivers, poses)
+    rng = np.random.default_rng(6)
+    noise = rng.standard_normal(10)
+    offset = poses[senders] - poses[receivers]
+    distance = np.hypot(offset[:, 0], offset[:, 1])
+    heading = np.arctan2(offset[:, 1], offset[:, 0]) - poses[receivers, 2]
+    assert np.signbit(heading[0])
+    assert measured_range.tobytes() == np.maximum(distance + 0.0 * noise[:5], 0.0).tobytes()
+    assert measured_bearing.tobytes() == wrap_angle(heading + 0.0 * noise[5:]).tobytes()
+    assert quiet._rng.bit_generator.state == rng.bit_generator.state
