@@ -1,6 +1,6 @@
 """A Recorder sink that logs a run into one Rerun recording (entity paths: see `swarmrt.viz.blueprint`).
 
-Rows are buffered and sent as columns (`send_columns`) once per `flush_every` seconds
+Rows are buffered and sent as columns (one chunk per entity, as `send_columns` sends it) once per `flush_every` seconds
 of the run's clock (default 2 s) and at most once per `MIN_FLUSH_WALL` seconds of wall
 time: each call costs ~0.2 ms whatever its length, and a flush makes ~2 per robot, so
 logging costs a few calls per second instead of a dozen per step, also when a lockstep
@@ -26,12 +26,13 @@ import time as wallclock
 from collections import defaultdict
 from itertools import repeat
 from pathlib import Path
-from typing import Any, Collection, Mapping, Sequence
+from typing import Any, Collection, Iterable, Mapping, Sequence
 
 import matplotlib
 import numpy as np
 import pyarrow as pa
 import rerun as rr
+import rerun_bindings
 
 from swarmrt.config import Config
 from swarmrt.control.connectivity import edge_weights
@@ -62,6 +63,7 @@ SERIES_STYLES = {
     "metrics/packets/rejected_per_s": ("rejected", EPSILON_COLOR, 2.0),
 }
 _STRIP_TYPE = rr.components.LineStrip2DBatch([]).as_arrow_array().type
+_VEC2_TYPE = _STRIP_TYPE.value_type  # a Position2D's and a Vector2D's
 _SCALARS = rr.Scalars.descriptor_scalars()
 
 
@@ -96,12 +98,31 @@ def open_recording(
     return recording
 
 
+def _vec2(points: np.ndarray) -> pa.Array:
+    """Rerun's Position2D (or Vector2D) array of (M, 2) points."""
+    return pa.FixedSizeListArray.from_arrays(np.ascontiguousarray(points, dtype=np.float32).reshape(-1), type=_VEC2_TYPE)
+
+
 def _strips(strips: np.ndarray) -> pa.Array:
     """Rerun's LineStrip2D array of (M, k, 2) strips of k points each; Rerun's own conversion
     of an array of strips finds their offsets with a Python loop over the strips."""
     count, length = strips.shape[:2]
-    points = pa.FixedSizeListArray.from_arrays(np.ascontiguousarray(strips, dtype=np.float32).reshape(-1), type=_STRIP_TYPE.value_type)
-    return pa.ListArray.from_arrays(np.arange(0, (count + 1) * length, length, dtype=np.int32), points, type=_STRIP_TYPE)
+    return pa.ListArray.from_arrays(np.arange(0, (count + 1) * length, length, dtype=np.int32), _vec2(strips.reshape(-1, 2)), type=_STRIP_TYPE)
+
+
+def _rows(values: pa.Array, offsets: np.ndarray) -> pa.Array:
+    """A component column: row i holds values[offsets[i]:offsets[i + 1]] (what ComponentColumn.partition makes)."""
+    return pa.ListArray.from_arrays(offsets, values)
+
+
+def _offsets(lengths: np.ndarray) -> np.ndarray:
+    """int32 offsets of rows of these lengths, from 0."""
+    return np.concatenate(([0], np.cumsum(lengths))).astype(np.int32)
+
+
+def _arrays(columns: Iterable[rr.ComponentColumn]) -> dict[rr.ComponentDescriptor, pa.Array]:
+    """An archetype's `columns()` as `_send` takes them."""
+    return {column.component_descriptor(): column.as_arrow_array() for column in columns}
 
 
 def _column(values: tuple) -> np.ndarray:
@@ -145,6 +166,7 @@ class RerunSink:
         if not trail_seconds >= 0:
             raise ValueError(f"trail_seconds must be >= 0 s, got {trail_seconds!r}")
         self.recording = recording
+        self._native = recording.to_native()
         self.clock = clock
         self.rate = config.run.rate
         self.connection_range = config.connection_range
@@ -218,7 +240,7 @@ class RerunSink:
     def flush(self) -> None:
         """Send every buffered row now."""
         self._flush_frames()
-        indexes: dict[bytes, list[rr.TimeColumn]] = {}  # most series share their times (every robot logs every step)
+        indexes: dict[bytes, dict[str, pa.Array]] = {}  # most series share their times (every robot logs every step)
         for (robot, name), (times, values) in self._series().items():
             path = f"metrics/{name}" if robot is None else f"robot_metrics/{name}/{robot}"
             if values.dtype == object:  # some are strings (`_column`): a state, logged where it changes
@@ -228,8 +250,7 @@ class RerunSink:
             if len(values):
                 self._style_series(path, robot, name)
                 index = indexes.get(key := times.tobytes()) or indexes.setdefault(key, self._indexes(times))
-                # A ComponentColumn of its own: Scalars.columns() costs ~40 us of Python per series.
-                self.recording.send_columns(path, index, [rr.ComponentColumn(_SCALARS, rr.components.ScalarBatch(values))])
+                self._send(path, index, {_SCALARS: _rows(pa.array(values), np.arange(len(values) + 1, dtype=np.int32))})
 
     def _series(self) -> dict[tuple[int | None, str], tuple[np.ndarray, np.ndarray]]:
         """The buffered metrics by (robot, name): (times, values as `_column` makes them), in time order."""
@@ -259,7 +280,7 @@ class RerunSink:
                 changes.append((time, text))
         if changes:
             times, texts = zip(*changes)
-            self.recording.send_columns(path, self._indexes(times), rr.TextLog.columns(text=texts))
+            self._send(path, self._indexes(times), _arrays(rr.TextLog.columns(text=texts)))
 
     def _maybe_flush(self, time: float) -> None:
         if self._flush_due is None:
@@ -269,14 +290,19 @@ class RerunSink:
             self._flush_due = time + self.flush_every
             self._flushed_at = wallclock.monotonic()
 
-    def _indexes(self, times: tuple[float, ...] | np.ndarray) -> list[rr.TimeColumn]:
+    def _indexes(self, times: tuple[float, ...] | np.ndarray) -> dict[str, pa.Array]:
+        """The timelines' columns of rows at these times, by timeline name."""
         times = np.asarray(times, dtype=float)
         if self.clock == "wall":
-            return [rr.TimeColumn("wall_time", timestamp=times)]
-        return [
-            rr.TimeColumn("step", sequence=np.rint(times * self.rate).astype(np.int64)),
-            rr.TimeColumn("sim_time", duration=times),
-        ]
+            columns = [rr.TimeColumn("wall_time", timestamp=times)]
+        else:
+            columns = [rr.TimeColumn("step", sequence=np.rint(times * self.rate).astype(np.int64)), rr.TimeColumn("sim_time", duration=times)]
+        return {column.timeline_name(): column.as_arrow_array() for column in columns}
+
+    def _send(self, path: str, index: Mapping[str, pa.Array], columns: Mapping[rr.ComponentDescriptor, pa.Array]) -> None:
+        """One chunk of rows: the native call `send_columns` makes once it has these arrays, without the
+        Python on its way (~75 k instructions a call, half of a metric series' cost; rerun-sdk is pinned to 0.41)."""
+        rerun_bindings.send_arrow_chunk(path, index, columns, recording=self._native)
 
     def _set_time(self, time: float) -> None:
         if self.clock == "wall":
@@ -347,20 +373,24 @@ class RerunSink:
         times, poses, rows, links = zip(*self._frames)
         self._frames.clear()
         indexes = self._indexes(times)
-        robots = np.full(len(times), len(poses[0]))
         track = np.stack(poses)  # (steps, N, 3)
         poses = np.concatenate(poses)
         velocities = world_velocities([row for step in rows for row in step], poses[:, 2])
         positions = poses[:, :2]
         headings = BODY_RADIUS * np.column_stack((np.cos(poses[:, 2]), np.sin(poses[:, 2])))
-        send = self.recording.send_columns
-        send("world/robots", indexes, rr.Points2D.columns(positions=positions).partition(robots))
-        send("world/labels", indexes, rr.Points2D.columns(positions=positions - (0.0, LABEL_BELOW)).partition(robots))
-        send("world/robots/heading", indexes, rr.Arrows2D.columns(origins=positions, vectors=headings).partition(robots))
-        send("world/commands", indexes, rr.Arrows2D.columns(origins=positions, vectors=velocities).partition(robots))
-        send("world/trails", indexes, rr.LineStrips2D.columns(strips=_strips(self._trails(track[:, :, :2]))).partition(robots))
+        # The components' arrays built here from numpy, a step's robots a row each: rr.Points2D.columns() and
+        # the like cost more Python than the data they convert.
+        steps, robots = track.shape[:2]
+        per_robot = np.arange(0, (steps + 1) * robots, robots, dtype=np.int32)
+        at = _rows(_vec2(positions), per_robot)
+        self._send("world/robots", indexes, {rr.Points2D.descriptor_positions(): at})
+        self._send("world/labels", indexes, {rr.Points2D.descriptor_positions(): _rows(_vec2(positions - (0.0, LABEL_BELOW)), per_robot)})
+        self._send("world/robots/heading", indexes, {rr.Arrows2D.descriptor_vectors(): _rows(_vec2(headings), per_robot), rr.Arrows2D.descriptor_origins(): at})
+        self._send("world/commands", indexes, {rr.Arrows2D.descriptor_vectors(): _rows(_vec2(velocities), per_robot), rr.Arrows2D.descriptor_origins(): at})
+        self._send("world/trails", indexes, {rr.LineStrips2D.descriptor_strips(): _rows(_strips(self._trails(track[:, :, :2])), per_robot)})
         if self.sensing_radius is not None:
-            send("world/sensing", indexes, rr.Ellipses2D.columns(centers=positions).partition(robots))
+            self._send("world/sensing", indexes, {rr.Ellipses2D.descriptor_centers(): at})
         segments, weights, per_step = self._links(track[:, :, :2], links)
-        colors = _EDGE_COLORMAP(weights, bytes=True)
-        send("world/links", indexes, rr.LineStrips2D.columns(strips=_strips(segments), colors=colors).partition(per_step))
+        colors = rr.components.ColorBatch(_EDGE_COLORMAP(weights, bytes=True)).as_arrow_array()
+        per_link = _offsets(per_step)
+        self._send("world/links", indexes, {rr.LineStrips2D.descriptor_strips(): _rows(_strips(segments), per_link), rr.LineStrips2D.descriptor_colors(): _rows(colors, per_link)})
