@@ -110,7 +110,7 @@ def _strips(strips: np.ndarray) -> pa.Array:
     return pa.ListArray.from_arrays(np.arange(0, (count + 1) * length, length, dtype=np.int32), _vec2(strips.reshape(-1, 2)), type=_STRIP_TYPE)
 
 
-def _rows(values: pa.Array, offsets: np.ndarray) -> pa.Array:
+def _rows(values: pa.Array, offsets: np.ndarray | pa.Array) -> pa.Array:
     """A component column: row i holds values[offsets[i]:offsets[i + 1]] (what ComponentColumn.partition makes)."""
     return pa.ListArray.from_arrays(offsets, values)
 
@@ -240,7 +240,8 @@ class RerunSink:
     def flush(self) -> None:
         """Send every buffered row now."""
         self._flush_frames()
-        indexes: dict[bytes, dict[str, pa.Array]] = {}  # most series share their times (every robot logs every step)
+        # Most series share their times (every robot logs every step): their timelines and one value a row, once.
+        indexes: dict[bytes, tuple[dict[str, pa.Array], pa.Array]] = {}
         for (robot, name), (times, values) in self._series().items():
             path = f"metrics/{name}" if robot is None else f"robot_metrics/{name}/{robot}"
             if values.dtype == object:  # some are strings (`_column`): a state, logged where it changes
@@ -249,8 +250,11 @@ class RerunSink:
                 times, values = times[~is_text], values[~is_text].astype(float)
             if len(values):
                 self._style_series(path, robot, name)
-                index = indexes.get(key := times.tobytes()) or indexes.setdefault(key, self._indexes(times))
-                self._send(path, index, {_SCALARS: _rows(pa.array(values), np.arange(len(values) + 1, dtype=np.int32))})
+                key = times.tobytes()
+                if key not in indexes:
+                    indexes[key] = self._indexes(times), pa.array(np.arange(len(times) + 1, dtype=np.int32))
+                index, one_each = indexes[key]
+                self._send(path, index, {_SCALARS: _rows(pa.array(values), one_each)})
 
     def _series(self) -> dict[tuple[int | None, str], tuple[np.ndarray, np.ndarray]]:
         """The buffered metrics by (robot, name): (times, values as `_column` makes them), in time order."""
