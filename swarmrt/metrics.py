@@ -41,7 +41,7 @@ class SwarmMetrics:
         gaps = self._gaps(positions)  # once, for both lambda2 and the closest pair
         values = {
             "lambda2": pair_lambda2(gaps, self.connection_range),
-            "min_distance": float(gaps.min()) if gaps.size else float("inf"),
+            "min_distance": float(np.minimum.reduce(gaps)) if gaps.size else float("inf"),  # gaps.min() without its wrapper
             "mean_speed": moved * self.rate,
         }
         if self.arena is not None:

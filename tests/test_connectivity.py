@@ -43,6 +43,19 @@ def test_weights_lie_in_unit_interval_and_hit_the_ends():
     assert np.all(weights[4:] == 0.0)
 
 
+def test_weights_are_the_formula_on_the_linked_pairs_to_the_last_bit():
+    # The weights go through the formula with far pairs taken at R (no mask): the same floats as
+    # the formula on the linked pairs alone, and +0.0 beyond R.
+    rng = np.random.default_rng(12)
+    for radius in (1.0, 0.8, 3.7):
+        distances = np.concatenate([rng.uniform(0.0, 2.0 * radius, 500), [0.0, radius, np.nextafter(radius, 0.0),
+                                                                          np.nextafter(radius, np.inf), 1e300, np.inf]])
+        expected = np.zeros_like(distances)
+        linked = distances <= radius
+        expected[linked] = np.expm1((radius * radius - distances[linked] ** 2) ** 2 / (radius**4 / np.log(2.0)))
+        assert edge_weights(distances, radius).tobytes() == expected.tobytes()
+
+
 def test_weights_scale_with_radius():
     assert edge_weights(np.array([1.0]), 2.0)[0] == pytest.approx(edge_weights(np.array([0.5]), 1.0)[0])
 

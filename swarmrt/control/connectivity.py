@@ -30,12 +30,15 @@ SPARSE_EIGEN_MIN_N = 400
 _SHIFT = -1e-2
 
 
+_LN2 = np.log(2.0)
+
+
 def _sigma(R: float) -> float:
-    return R**4 / np.log(2.0)
+    return R**4 / _LN2
 
 
 def _check_radius(R: float) -> None:
-    if not (np.isfinite(R) and R > 0):
+    if not (math.isfinite(R) and R > 0):  # math's: np.isfinite costs a controller step 25 times as much
         raise ValueError(f"R must be a positive finite radius, got {R!r}")
 
 
@@ -61,12 +64,9 @@ def edge_weights(distances: np.ndarray, R: float) -> np.ndarray:
 
 def _weights(distances: np.ndarray, R: float) -> np.ndarray:
     """edge_weights without its checks: float distances, all >= 0 or np.inf, and a valid R."""
-    weights = np.empty_like(distances)  # np.zeros_like (same memory order) without its Python wrapper
-    weights.fill(0.0)
-    linked = distances <= R
-    # Only linked entries go through exp: far pairs would overflow it for nothing.
-    weights[linked] = np.expm1((R * R - distances[linked] ** 2) ** 2 / _sigma(R))
-    return weights
+    # A pair beyond R is taken at R, where the formula gives exactly exp(0) - 1 = 0: no mask to
+    # build and apply, and far pairs cannot overflow exp. The linked ones get the same floats.
+    return np.expm1((R * R - np.minimum(distances, R) ** 2) ** 2 / _sigma(R))
 
 
 @lru_cache(maxsize=256)
