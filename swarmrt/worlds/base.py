@@ -75,8 +75,10 @@ class CommandTable:
         self.velocity_without_pose = 0
 
     def update(self, commands: Mapping[int, Command], headings: np.ndarray) -> None:
-        # Element by element: assigning a row from a tuple costs more than two scalar stores.
+        # Element by element: assigning a row from a tuple costs more than two scalar stores, and
+        # assigning all rows at once from a list more again. Headings as Python floats, in one call.
         drives_wheels, wheels, velocity = self.drives_wheels, self.wheels, self.velocity
+        headings = headings.tolist()
         for robot_id, command in commands.items():
             row = self._index.get(robot_id)
             if row is None:

@@ -43,7 +43,7 @@ class KinematicWorld:
 
     def apply(self, commands: Mapping[int, Command]) -> None:
         """Set the command of each robot in `commands`; the others keep theirs."""
-        self._commands.update(commands, self._poses[:, 2])
+        self._commands.update(commands, self._heading)
 
     def advance(self, dt: float) -> None:
         """Move every robot on by `dt` seconds under its current command."""
