@@ -306,14 +306,14 @@ class LockstepSim:
 
     def _schedule(self, now: float, packets: dict[int, bytes | None], poses: np.ndarray) -> None:
         """Each delivery of the packets sent at `now`, due at its receiver's first step strictly after arrival."""
-        senders = np.array([i for i, packet in packets.items() if packet is not None], dtype=np.int64)
-        if senders.size == 0:
+        sender_list = [i for i, packet in packets.items() if packet is not None]
+        if not sender_list:
             return
+        senders = np.array(sender_list, dtype=np.int64)
         self.counters["sent"] += senders.size
         out = self.link.transmissions(senders, poses[:, :2], now)
         self.counters["lost"] += out.lost
         self.counters["out_of_range"] += out.out_of_range
-        sender_list = senders.tolist()
         if self._robot_workers is not None:
             # Packets by name (sender, step); a worker holds each its robots hear (lockstep_workers).
             refs = self._robot_workers.sent(sender_list, (self._next_k[senders] - 1).tolist(), [packets[i] for i in sender_list],

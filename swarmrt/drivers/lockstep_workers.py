@@ -410,8 +410,8 @@ def step_group(runtimes: Mapping[int, RobotRuntime] | Sequence[RobotRuntime], st
     # receiver's run of them is its inbox.
     fields = zip(senders.tolist(), distances.tolist(), azimuths.tolist(), sent.tolist(), arrivals.tolist(), packets)
     deliveries = list(map(_new_tuple, repeat(Delivery), fields))
-    starts = np.searchsorted(receivers, stepping, side="left").tolist()
-    ends = np.searchsorted(receivers, stepping, side="right").tolist()
+    starts = receivers.searchsorted(stepping, side="left").tolist()  # the method: np.searchsorted's wrapper costs as much again
+    ends = receivers.searchsorted(stepping, side="right").tolist()
     results = []
     with shared_timer():  # the group's step limits on one timer
         for i, now, sensed, start, end in zip(stepping, times, sensors, starts, ends):
