@@ -382,19 +382,19 @@ class RerunSink:
         velocities = world_velocities([row for step in rows for row in step], poses[:, 2])
         positions = poses[:, :2]
         headings = BODY_RADIUS * np.column_stack((np.cos(poses[:, 2]), np.sin(poses[:, 2])))
-        # The components' arrays built here from numpy, a step's robots a row each: rr.Points2D.columns() and
+        # The components' arrays built here from numpy, a row per step (its robots' values, or its links'): rr.Points2D.columns() and
         # the like cost more Python than the data they convert.
         steps, robots = track.shape[:2]
-        per_robot = np.arange(0, (steps + 1) * robots, robots, dtype=np.int32)
-        at = _rows(_vec2(positions), per_robot)
-        self._send("world/robots", indexes, {rr.Points2D.descriptor_positions(): at})
-        self._send("world/labels", indexes, {rr.Points2D.descriptor_positions(): _rows(_vec2(positions - (0.0, LABEL_BELOW)), per_robot)})
-        self._send("world/robots/heading", indexes, {rr.Arrows2D.descriptor_vectors(): _rows(_vec2(headings), per_robot), rr.Arrows2D.descriptor_origins(): at})
-        self._send("world/commands", indexes, {rr.Arrows2D.descriptor_vectors(): _rows(_vec2(velocities), per_robot), rr.Arrows2D.descriptor_origins(): at})
-        self._send("world/trails", indexes, {rr.LineStrips2D.descriptor_strips(): _rows(_strips(self._trails(track[:, :, :2])), per_robot)})
+        step_offsets = np.arange(0, (steps + 1) * robots, robots, dtype=np.int32)
+        positions_rows = _rows(_vec2(positions), step_offsets)
+        self._send("world/robots", indexes, {rr.Points2D.descriptor_positions(): positions_rows})
+        self._send("world/labels", indexes, {rr.Points2D.descriptor_positions(): _rows(_vec2(positions - (0.0, LABEL_BELOW)), step_offsets)})
+        self._send("world/robots/heading", indexes, {rr.Arrows2D.descriptor_vectors(): _rows(_vec2(headings), step_offsets), rr.Arrows2D.descriptor_origins(): positions_rows})
+        self._send("world/commands", indexes, {rr.Arrows2D.descriptor_vectors(): _rows(_vec2(velocities), step_offsets), rr.Arrows2D.descriptor_origins(): positions_rows})
+        self._send("world/trails", indexes, {rr.LineStrips2D.descriptor_strips(): _rows(_strips(self._trails(track[:, :, :2])), step_offsets)})
         if self.sensing_radius is not None:
-            self._send("world/sensing", indexes, {rr.Ellipses2D.descriptor_centers(): at})
+            self._send("world/sensing", indexes, {rr.Ellipses2D.descriptor_centers(): positions_rows})
         segments, weights, per_step = self._links(track[:, :, :2], links)
         colors = rr.components.ColorBatch(_EDGE_COLORMAP(weights, bytes=True)).as_arrow_array()
-        per_link = _offsets(per_step)
-        self._send("world/links", indexes, {rr.LineStrips2D.descriptor_strips(): _rows(_strips(segments), per_link), rr.LineStrips2D.descriptor_colors(): _rows(colors, per_link)})
+        link_offsets = _offsets(per_step)
+        self._send("world/links", indexes, {rr.LineStrips2D.descriptor_strips(): _rows(_strips(segments), link_offsets), rr.LineStrips2D.descriptor_colors(): _rows(colors, link_offsets)})
