@@ -9,7 +9,7 @@ index (rows of the pose array); mapping ids to indices is the caller's job.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial import KDTree
@@ -19,13 +19,12 @@ from swarmrt.config import LinkConfig, VariableDelay
 from swarmrt.geometry import wrap_angle
 
 
-# eq=False: a generated __eq__ would compare arrays element-wise and fail on truth value.
-@dataclass(frozen=True, slots=True, eq=False)
-class Transmissions:
+class Transmissions(NamedTuple):
     """Deliveries of one `transmissions` call, as parallel arrays ordered by sender slot, then receiver.
 
     `slot` is each delivery's index into the call's `senders` (one packet per slot: a robot
-    may send twice in one call)."""
+    may send twice in one call). A named tuple: as immutable as a frozen dataclass, built for
+    half its cost (the lockstep builds one per step)."""
 
     slot: np.ndarray
     sender: np.ndarray
