@@ -175,19 +175,21 @@ def encode_message(message: Message) -> bytes:
 
 
 _PACKET_PREFIX = packer.pack_array_header(5) + packer.pack(VERSION)  # the same in every packet: packed once
+_pack = packer.pack
+_pack_array_header = packer.pack_array_header
 
 
-def encode_packet(sender: int, seq: int, send_time: float, encoded_messages: list[bytes]) -> bytes:
+def encode_packet(sender: int, seq: int, send_time: float, encoded_messages: Sequence[bytes]) -> bytes:
     """Assemble a packet from already-encoded messages (each message is encoded once, when queued)."""
-    pack = packer.pack
-    return (
-        _PACKET_PREFIX
-        + pack(sender)
-        + pack(seq)
-        + pack(float(send_time))
-        + packer.pack_array_header(len(encoded_messages))
-        + b"".join(encoded_messages)
-    )
+    # One join of the parts: chained + would copy the growing packet once per part.
+    return b"".join((
+        _PACKET_PREFIX,
+        _pack(sender),
+        _pack(seq),
+        _pack(float(send_time)),
+        _pack_array_header(len(encoded_messages)),
+        b"".join(encoded_messages),
+    ))
 
 
 # Timestamps above this are refused at decoding: a robot must always be able to send ts + 1.
