@@ -33,6 +33,7 @@ _first, _second, _third, _fourth = itemgetter(0), itemgetter(1), itemgetter(2), 
 # Fewer PUTs than this go without a `Packet.puts` index (tests raise it to take the one-by-one
 # path); the check of a run costs less per PUT than one by one at every length.
 RUN_MIN = 1
+_NO_COLUMNS = ((), (), ())  # an empty packet's bytes, messages and entries
 
 
 def _enqueue(lanes: list[dict], lane_of: dict, lane: int, replaces: Hashable, item: tuple[bytes, Message, Any]) -> None:
@@ -57,7 +58,7 @@ def queue_relays_in_python(lanes: list[dict], lane_of: dict, lane: int, max_byte
         if put_type is not None:  # a raw PUT, which starts with its kind (the PUT lane)
             message, data = _new_tuple(put_type, message[1:]), pack(message) if data is None else data
         elif data is None:
-            data = pack((lane, *message))
+            data = pack((lane,) + message)
         if len(data) > max_bytes:
             dropped += 1
             continue
@@ -92,6 +93,7 @@ class Outbox:
         self.max_message_bytes = packet_bytes - HEADER_RESERVE
         # Per lane: key -> (bytes, message, entry); entry is a PUT's stored entry, else None.
         self._lanes: list[dict[Hashable, tuple[bytes, Message, Any]]] = [{} for _ in Kind]
+        self._put_lane = self._lanes[_PUT_LANE]
         self.sent: Packet | None = None
         self._lane_of: dict[Hashable, int] = {}
         self._serial = itertools.count()
@@ -114,17 +116,19 @@ class Outbox:
         """
         lane = _LANE_OF[type(message)]
         if encoded is None:
-            encoded = _pack((lane, *message))  # encode_message, with the kind as a plain int (the same bytes)
-        if len(encoded) > self.max_message_bytes:
+            # encode_message, with the kind as a plain int (the same bytes); a tuple's + costs half of (lane, *message)
+            encoded = _pack((lane,) + message)
+        size = len(encoded)
+        if size > self.max_message_bytes:
             raise MessageTooLarge(
-                f"{type(message).__name__} of {len(encoded)} bytes exceeds the "
+                f"{type(message).__name__} of {size} bytes exceeds the "
                 f"{self.max_message_bytes}-byte message limit of a {self.packet_bytes}-byte packet (link.packet_bytes)"
             )
         if replaces is None:
             self._lanes[lane][next(self._serial)] = (encoded, message, entry)
         else:
             _enqueue(self._lanes, self._lane_of, lane, replaces, (encoded, message, entry))
-        return len(encoded)
+        return size
 
 
     def __len__(self) -> int:
@@ -132,21 +136,22 @@ class Outbox:
 
     def pack(self, sender: int, seq: int, send_time: float) -> bytes:
         """Take messages in priority order while they fit, and return the packet bytes (`sent`: the same, decoded)."""
-        room = self.packet_bytes - HEADER_RESERVE
-        chosen: list[bytes] = []
-        messages: list[Message] = []
+        room = self.max_message_bytes
+        taken: list[tuple[bytes, Message, Any]] = []
         puts = None
-        for lane_number, lane in enumerate(self._lanes):
+        for lane in self._lanes:
             if not lane:
                 continue
             room, items = take_fitting(lane, room)
-            chosen += map(_first, items)
-            messages += map(_second, items)
-            if lane_number == _PUT_LANE and len(items) >= RUN_MIN:
-                puts = _put_runs(len(messages) - len(items), items)
+            if lane is self._put_lane and len(items) >= RUN_MIN:
+                puts = _put_runs(len(taken), items)
+            taken += items
             if lane:
                 break  # strict priority: a waiting message is not overtaken by a lower lane
-        self.sent = _new_tuple(Packet, (sender, seq, float(send_time), tuple(messages), tuple(chosen), puts))
+        # The columns of the items in one pass (a map per column costs more).
+        chosen, messages, _entries = zip(*taken) if taken else _NO_COLUMNS
+        send_time = float(send_time)
+        self.sent = _new_tuple(Packet, (sender, seq, send_time, messages, chosen, puts))
         return encode_packet(sender, seq, send_time, chosen)
 
 
@@ -165,4 +170,7 @@ put_columns = speedups.bind(__name__, "put_columns", put_columns_in_python)
 def _put_runs(start: int, items: list[tuple[bytes, StigPut, Any]]) -> tuple[PutRun, ...] | None:
     """The PUTs `items` (taken into a packet at `start`) as runs of one stigmergy each; None if an entry is unknown."""
     columns = put_columns(items)
-    return None if columns is None else put_runs(start, *columns)
+    if columns is None:
+        return None
+    vids, keys, timestamps, entries = columns  # a call with *columns costs twice a plain one
+    return put_runs(start, vids, keys, timestamps, entries)
