@@ -107,12 +107,17 @@ def _strips(strips: np.ndarray) -> pa.Array:
     """Rerun's LineStrip2D array of (M, k, 2) strips of k points each; Rerun's own conversion
     of an array of strips finds their offsets with a Python loop over the strips."""
     count, length = strips.shape[:2]
-    return pa.ListArray.from_arrays(np.arange(0, (count + 1) * length, length, dtype=np.int32), _vec2(strips.reshape(-1, 2)), type=_STRIP_TYPE)
+    return pa.ListArray.from_arrays(_even_offsets(count, length), _vec2(strips.reshape(-1, 2)), type=_STRIP_TYPE)
 
 
 def _rows(values: pa.Array, offsets: np.ndarray | pa.Array) -> pa.Array:
     """A component column: row i holds values[offsets[i]:offsets[i + 1]] (what ComponentColumn.partition makes)."""
     return pa.ListArray.from_arrays(offsets, values)
+
+
+def _even_offsets(count: int, length: int = 1) -> np.ndarray:
+    """int32 offsets of `count` rows of `length` values each, from 0."""
+    return np.arange(0, (count + 1) * length, length, dtype=np.int32)
 
 
 def _offsets(lengths: np.ndarray) -> np.ndarray:
@@ -252,7 +257,7 @@ class RerunSink:
                 self._style_series(path, robot, name)
                 key = times.tobytes()
                 if key not in indexes:
-                    indexes[key] = self._indexes(times), pa.array(np.arange(len(times) + 1, dtype=np.int32))
+                    indexes[key] = self._indexes(times), pa.array(_even_offsets(len(times)))
                 index, one_each = indexes[key]
                 self._send(path, index, {_SCALARS: _rows(pa.array(values), one_each)})
 
@@ -385,7 +390,7 @@ class RerunSink:
         # The components' arrays built here from numpy, a row per step (its robots' values, or its links'): rr.Points2D.columns() and
         # the like cost more Python than the data they convert.
         steps, robots = track.shape[:2]
-        step_offsets = np.arange(0, (steps + 1) * robots, robots, dtype=np.int32)
+        step_offsets = _even_offsets(steps, robots)
         positions_rows = _rows(_vec2(positions), step_offsets)
         self._send("world/robots", indexes, {rr.Points2D.descriptor_positions(): positions_rows})
         self._send("world/labels", indexes, {rr.Points2D.descriptor_positions(): _rows(_vec2(positions - (0.0, LABEL_BELOW)), step_offsets)})
