@@ -3,7 +3,10 @@
 Rows are (time, robot, name, value), with robot None for swarm-level metrics.
 `write(out_dir, summary)` leaves ``metrics.csv`` and ``summary.json``. Sinks
 (e.g. the Rerun logger in `swarmrt.viz`) receive the same metrics and events as
-they happen, plus one `Frame` of ground truth per control step.
+they happen, plus one `Frame` of ground truth per control step. A driver that has
+several robots' metrics at once (the lockstep, a grid point's robots) hands them over in
+one `metrics_batch` call; a `BatchSink` takes them in one call too, any other sink one
+`metrics` call each, in the same order.
 """
 
 from __future__ import annotations
@@ -13,9 +16,10 @@ import io
 import json
 import sys
 from dataclasses import dataclass
+from itertools import islice
 from operator import itemgetter
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Protocol, TextIO
+from typing import Any, Iterator, Mapping, Protocol, Sequence, TextIO
 
 import numpy as np
 
@@ -108,6 +112,18 @@ class Sink(Protocol):
     def close(self) -> None: ...
 
 
+# (time, robot or None, values) of one `metrics` call.
+MetricsRow = tuple[float, int | None, Mapping[str, Any]]
+
+
+class BatchSink(Sink, Protocol):
+    """A sink that takes several `metrics` calls' rows in one call: ~1 Python call a step instead of one a robot."""
+
+    def metrics_batch(self, batch: Sequence[MetricsRow]) -> None:
+        """The same as `metrics(time, robot, values)` for each row of `batch`, in its order."""
+        ...
+
+
 class Recorder:
     def __init__(self, events_to: TextIO | None = sys.stderr, sinks: list[Sink] | None = None) -> None:
         self.rows: list[tuple[float, int | None, str, Any]] = []
@@ -122,6 +138,17 @@ class Recorder:
             append((time, robot, name, value))
         for sink in self.sinks:
             sink.metrics(time, robot, values)
+
+    def metrics_batch(self, batch: Sequence[MetricsRow]) -> None:
+        """`metrics(time, robot, values)` for each row of `batch`, in its order, in one call; the same rows."""
+        self.rows.extend([(time, robot, name, value) for time, robot, values in batch for name, value in values.items()])
+        for sink in self.sinks:
+            take_batch = getattr(sink, "metrics_batch", None)  # a BatchSink; any other takes a call a row
+            if take_batch is not None:
+                take_batch(batch)
+            else:
+                for time, robot, values in batch:
+                    sink.metrics(time, robot, values)
 
     def frame(self, frame: Frame) -> None:
         for sink in self.sinks:
@@ -167,7 +194,9 @@ class Recorder:
             if not (times <= {float, int} and values <= {float, int, bool, str}):
                 writer.writerows(map(_csv_row, self.rows))
             elif robots <= {int, type(None)} and _unquoted(self._strings(str in values)):
-                handle.writelines(_csv_lines(self.rows))
+                lines = _csv_lines(self.rows)
+                while chunk := "".join(islice(lines, _CSV_LINES_A_WRITE)):  # a write per line costs a third as much again
+                    handle.write(chunk)
             else:
                 writer.writerows(self.rows)
         (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
@@ -183,16 +212,16 @@ def _unquoted(strings: set[str]) -> bool:
 def _csv_lines(rows: list[tuple[float, int | None, str, Any]]) -> Iterator[str]:
     """Rows of plain types whose strings need no quoting, as csv.writer writes them (str() of each field, None
     as ""), formatted in C without csv.writer's look at every character of every field: ~10 -> ~7 k instructions
-    a row, most of the rest float repr()."""
+    a row, most of the rest float repr(). An f-string's field is format(value, ""), which is str(value) for these
+    types, without the argument tuple and format parsing of `%`."""
     written, text = None, ""
     for time, robot, name, value in rows:
-        if time is not written:  # the rows of one metrics() call share their time object: one repr() for them
+        if time is not written:  # a metrics() call's rows share their time object (a lockstep point's robots too): one repr()
             written, text = time, repr(time)
-        yield _SWARM_LINE % (text, name, value) if robot is None else _ROBOT_LINE % (text, robot, name, value)
+        yield f"{text},,{name},{value}\r\n" if robot is None else f"{text},{robot},{name},{value}\r\n"
 
 
-_ROBOT_LINE = "%s,%s,%s,%s\r\n"
-_SWARM_LINE = "%s,,%s,%s\r\n"
+_CSV_LINES_A_WRITE = 1 << 16  # metrics.csv lines joined into one write (a few MB at most)
 
 
 def _csv_row(row: tuple[float, int | None, str, Any]) -> tuple[str, int | str, str, Any]:

@@ -39,3 +39,32 @@ def test_metrics_csv_is_what_csv_writer_writes(tmp_path: Path, calls: list) -> N
         recorder.metrics(time, robot, values)
     recorder.write(tmp_path, {})
     assert (tmp_path / "metrics.csv").read_bytes() == csv_writer_bytes(recorder.rows)
+
+
+class CallLog:
+    """A sink that keeps its metrics calls, as (time, robot, values) rows; `batches` also takes them in one call."""
+
+    def __init__(self, batches: bool) -> None:
+        self.rows: list[tuple] = []
+        if batches:
+            self.metrics_batch = lambda batch: self.rows.extend((time, robot, dict(values)) for time, robot, values in batch)
+
+    def metrics(self, time, robot, values) -> None:
+        self.rows.append((time, robot, dict(values)))
+
+    def frame(self, frame) -> None: ...
+
+    def event(self, time, robot, text) -> None: ...
+
+    def close(self) -> None: ...
+
+
+def test_a_batch_is_its_metrics_calls_in_order() -> None:
+    batch = [(0.1, 2, {"a": 1, "b": 2.5}), (0.1, 0, {"state": "idle"}), (0.2, 1, {}), (0.05, None, {"lambda2": 0.3})]
+    one_by_one = Recorder(events_to=None, sinks=[CallLog(batches=False)])
+    for time, robot, values in batch:
+        one_by_one.metrics(time, robot, values)
+    batched = Recorder(events_to=None, sinks=[CallLog(batches=True), CallLog(batches=False)])
+    batched.metrics_batch(batch)
+    assert batched.rows == one_by_one.rows
+    assert [sink.rows for sink in batched.sinks] == [one_by_one.sinks[0].rows] * 2

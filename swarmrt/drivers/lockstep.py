@@ -175,6 +175,7 @@ class LockstepSim:
         stepping, steps, times = self._stepping(point)
         packets: dict[int, bytes | None] = {}
         commands = {}
+        logged = []
         for time, (i, packet, command, failure, logs) in zip(times, self._step_robots(stepping, steps, times, due)):
             robot_id = self.ids[i]
             packets[i] = packet
@@ -182,7 +183,9 @@ class LockstepSim:
             if failure is not None:
                 self._report_failure(now, robot_id, failure)
             if logs:
-                self.recorder.metrics(time, robot_id, dict(logs))
+                logged.append((time, robot_id, dict(logs)))
+        if logged:  # one call for the point's robots, rows in id order
+            self.recorder.metrics_batch(logged)
         self._schedule(now, packets, poses)
         world.apply(commands)
         self._commands.update(commands)
