@@ -170,9 +170,12 @@ def test_command_velocities_in_world_frame():
                                [[0.0, 1.0], [1.0, 0.0], [-0.3, 0.0], [0.0, 0.0]], atol=1e-12)
 
 
-def test_trails_and_links_hold_across_flushes(tmp_path, monkeypatch):
-    # Small flushes (every 3 steps, no wall-clock pause) so trails and links span several sends.
+@pytest.mark.parametrize("pair_flags", [1 << 22, 0], ids=["flags", "sorted"])
+def test_trails_and_links_hold_across_flushes(tmp_path, monkeypatch, pair_flags):
+    # Small flushes (every 3 steps, no wall-clock pause) so trails and links span several sends;
+    # the links found both ways (a flag per step and pair, or sorted keys).
     monkeypatch.setattr("swarmrt.viz.rerun_sink.MIN_FLUSH_WALL", 0.0)
+    monkeypatch.setattr("swarmrt.viz.rerun_sink.PAIR_FLAGS", pair_flags)
     config = validate({"run": {"robots": 3, "rate": RATE}})
     sink = RerunSink(open_recording("trails", rrd=tmp_path / "t.rrd"), config, flush_every=0.3, trail_seconds=0.5)
     steps, length = 12, 5

@@ -24,7 +24,7 @@ from __future__ import annotations
 import sys
 import time as wallclock
 from collections import defaultdict
-from itertools import repeat
+from itertools import chain, repeat
 from pathlib import Path
 from typing import Any, Collection, Iterable, Mapping, Sequence
 
@@ -36,7 +36,7 @@ import rerun_bindings
 
 from swarmrt.config import Config
 from swarmrt.control.connectivity import edge_weights
-from swarmrt.recorder import Frame
+from swarmrt.recorder import Frame, MetricsRow
 from swarmrt.viz import blueprint
 from swarmrt.viz.blueprint import Clock
 from swarmrt.viz.scene import EPSILON_COLOR, arena_outline, command_rows, obstacle_outline, obstacles, robot_colors, world_velocities
@@ -45,6 +45,7 @@ from swarmrt.bodies.khepera import BODY_RADIUS
 APPLICATION_ID = "swarmrt"
 CLOSE_TIMEOUT = 10.0  # s: the longest a closing sink waits for its data to leave
 MIN_FLUSH_WALL = 1.0  # s of wall time between flushes, whatever the run's clock says
+PAIR_FLAGS = 1 << 22  # at most this many (step, pair) flags to find a flush's links without sorting (bytes)
 WALL_COLOR = (200, 200, 200)
 _EDGE_COLORMAP = matplotlib.colormaps["viridis"]
 LABEL_COLOR = (30, 30, 30)
@@ -130,7 +131,7 @@ def _arrays(columns: Iterable[rr.ComponentColumn]) -> dict[rr.ComponentDescripto
     return {column.component_descriptor(): column.as_arrow_array() for column in columns}
 
 
-def _column(values: tuple) -> np.ndarray:
+def _column(values: list) -> np.ndarray:
     """One metric's values as floats, or as objects if any is a string (a state), kept as they are."""
     array = np.array(values)  # in C; with a string among them, numpy would make every value a string
     return array.astype(float) if array.dtype.kind in "biuf" else np.array(values, dtype=object)
@@ -146,7 +147,7 @@ def _event_level(text: str) -> str:
 
 
 class RerunSink:
-    """Logs frames, metrics and events of a run into `recording` (a `swarmrt.recorder.Sink`).
+    """Logs frames, metrics and events of a run into `recording` (a `swarmrt.recorder.BatchSink`).
 
     `clock` "sim": times are simulated seconds (step = round(time * rate));
     "wall": POSIX seconds. `scene=False` skips the static arena and obstacles (for
@@ -179,12 +180,13 @@ class RerunSink:
         self.sensing_radius = config.metrics.sensing_radius
         self.flush_every = flush_every
         self._trail_length = max(1, round(trail_seconds * self.rate))
-        self._trail_history: np.ndarray | None = None  # (trail_length - 1, N, 2): positions before the buffered frames
+        self._trail_history: np.ndarray | None = None  # (trail_length - 1, N, 2) float32: positions before the buffered frames
         self._ids: list[int] | None = None
         self._row_of = np.empty(0, dtype=np.int64)  # robot id -> row in the frame's poses
         self._frames: list[tuple[float, np.ndarray, list, np.ndarray]] = []  # time, poses, command rows, links
-        # (robot, its metrics' names) -> rows of (time, *values): one append per call, split into series when sent.
-        self._metric_rows: defaultdict[tuple[int | None, tuple[str, ...]], list[tuple]] = defaultdict(list)
+        # (robot, its metrics' names) -> their rows one after another, each its time then its values (no tuple a
+        # row to build, or for the garbage collector to count): split into series when sent.
+        self._metric_rows: defaultdict[tuple[int | None, tuple[str, ...]], list] = defaultdict(list)
         self._last_text: dict[str, str] = {}
         self._styled: set[str] = set()
         self._flush_due: float | None = None
@@ -204,8 +206,17 @@ class RerunSink:
         self._maybe_flush(frame.time)
 
     def metrics(self, time: float, robot: int | None, values: Mapping[str, Any]) -> None:
-        self._metric_rows[robot, tuple(values)].append((time, *values.values()))
-        self._maybe_flush(time)
+        self.metrics_batch(((time, robot, values),))
+
+    def metrics_batch(self, batch: Sequence[MetricsRow]) -> None:
+        """`metrics` of each row; whether a flush is due is checked once, at the batch's latest time (the rows
+        are sent together)."""
+        metric_rows = self._metric_rows
+        for time, robot, values in batch:
+            rows = metric_rows[robot, tuple(values)]
+            rows.append(time)
+            rows.extend(values.values())
+        self._maybe_flush(max([time for time, _, _ in batch]))
 
     def _style_series(self, path: str, robot: int | None, name: str) -> None:
         """Static legend name, colour and width of a scalar series, once, when it first appears."""
@@ -265,10 +276,10 @@ class RerunSink:
         """The buffered metrics by (robot, name): (times, values as `_column` makes them), in time order."""
         parts: defaultdict[tuple[int | None, str], list[tuple[np.ndarray, np.ndarray]]] = defaultdict(list)
         for (robot, names), rows in self._metric_rows.items():
-            times, *columns = zip(*rows)
-            times = np.array(times, dtype=float)
-            for name, column in zip(names, columns):
-                parts[robot, name].append((times, _column(column)))
+            width = 1 + len(names)
+            times = np.array(rows[::width], dtype=float)
+            for column, name in enumerate(names, start=1):
+                parts[robot, name].append((times, _column(rows[column::width])))
             if robot is None and self.epsilon is not None and "lambda2" in names:
                 parts[None, "epsilon"].append((times, np.full(len(times), self.epsilon)))
         self._metric_rows.clear()
@@ -369,12 +380,22 @@ class RerunSink:
         steps, robots = positions.shape[:2]
         step_of = np.repeat(np.arange(steps), [len(step) for step in links])
         senders, receivers = self._row_of[np.concatenate(links)].T
-        keys = np.sort((step_of * robots + np.minimum(senders, receivers)) * robots + np.maximum(senders, receivers))
-        unique = keys[np.diff(keys, prepend=-1) != 0]  # a sort's runs: ~5x faster than np.unique's hashing here
-        step, first, second = unique // (robots * robots), unique // robots % robots, unique % robots
-        segments = np.stack((positions[step, first], positions[step, second]), axis=1)
-        distances = np.linalg.norm(segments[:, 1] - segments[:, 0], axis=1)
-        return segments, edge_weights(distances, self.connection_range), np.bincount(step, minlength=steps)
+        keys = (step_of * robots + np.minimum(senders, receivers)) * robots + np.maximum(senders, receivers)
+        if steps * robots * robots <= PAIR_FLAGS:  # a flag per step and pair, set where a key is: ~5x faster than sorting
+            flags = np.zeros(steps * robots * robots, dtype=bool)
+            flags[keys] = True
+            unique = np.flatnonzero(flags)
+        else:
+            keys = np.sort(keys)
+            unique = keys[np.diff(keys, prepend=-1) != 0]  # a sort's runs: ~5x faster than np.unique's hashing here
+        # Row step * robots + r of the steps' positions, one after the other, for each end: one take each.
+        by_row = positions.reshape(-1, 2)
+        first = by_row.take(unique // robots, axis=0)
+        step = unique // (robots * robots)
+        second = by_row.take(step * robots + unique % robots, axis=0)
+        offsets = second - first
+        distances = np.sqrt(np.einsum("ij,ij->i", offsets, offsets))  # np.linalg.norm's values, without its generality
+        return np.stack((first, second), axis=1), edge_weights(distances, self.connection_range), np.bincount(step, minlength=steps)
 
     def _flush_frames(self) -> None:
         if not self._frames:
@@ -384,7 +405,7 @@ class RerunSink:
         indexes = self._indexes(times)
         track = np.stack(poses)  # (steps, N, 3)
         poses = np.concatenate(poses)
-        velocities = world_velocities([row for step in rows for row in step], poses[:, 2])
+        velocities = world_velocities(list(chain.from_iterable(rows)), poses[:, 2])
         positions = poses[:, :2]
         headings = BODY_RADIUS * np.column_stack((np.cos(poses[:, 2]), np.sin(poses[:, 2])))
         # The components' arrays built here from numpy, a row per step (its robots' values, or its links'): rr.Points2D.columns() and
@@ -396,7 +417,9 @@ class RerunSink:
         self._send("world/labels", indexes, {rr.Points2D.descriptor_positions(): _rows(_vec2(positions - (0.0, LABEL_BELOW)), step_offsets)})
         self._send("world/robots/heading", indexes, {rr.Arrows2D.descriptor_vectors(): _rows(_vec2(headings), step_offsets), rr.Arrows2D.descriptor_origins(): positions_rows})
         self._send("world/commands", indexes, {rr.Arrows2D.descriptor_vectors(): _rows(_vec2(velocities), step_offsets), rr.Arrows2D.descriptor_origins(): positions_rows})
-        self._send("world/trails", indexes, {rr.LineStrips2D.descriptor_strips(): _rows(_strips(self._trails(track[:, :, :2])), step_offsets)})
+        # In float32 (as sent) before the trails repeat each position trail_length times: half the bytes to copy.
+        trails = self._trails(track[:, :, :2].astype(np.float32))
+        self._send("world/trails", indexes, {rr.LineStrips2D.descriptor_strips(): _rows(_strips(trails), step_offsets)})
         if self.sensing_radius is not None:
             self._send("world/sensing", indexes, {rr.Ellipses2D.descriptor_centers(): positions_rows})
         segments, weights, per_step = self._links(track[:, :, :2], links)

@@ -54,27 +54,28 @@ def obstacle_outline(obstacle: Rectangle | Circle) -> np.ndarray:
     return np.array(shape.exterior.coords)
 
 
-def command_rows(ids: list[int], commands: Mapping[int, Command]) -> list[tuple[float, float, bool]]:
-    """(vx, vy, in the body frame) of each robot's command, rows in `ids` order; zero if none.
+def command_rows(ids: list[int], commands: Mapping[int, Command]) -> list[float]:
+    """vx, vy, in the body frame (True or False) of each robot's command, one row after another in `ids`
+    order; zero if none. Flat: numpy converts a list of numbers ~5x faster than one of rows.
 
     `world_velocities` turns them into the world frame: a body-frame velocity is rotated by
     the heading; wheel speeds give their mean forward speed along the heading.
     """
-    rows = []
+    rows: list[float] = []
     for robot in ids:
         command = commands.get(robot)
         if isinstance(command, Velocity):
-            rows.append((command.vx, command.vy, command.frame == "body"))
+            rows += command.vx, command.vy, command.frame == "body"
         elif isinstance(command, Wheels):
-            rows.append((0.5 * (command.left + command.right), 0.0, True))
+            rows += 0.5 * (command.left + command.right), 0.0, True
         else:
-            rows.append((0.0, 0.0, True))
+            rows += 0.0, 0.0, True
     return rows
 
 
-def world_velocities(rows: list[tuple[float, float, bool]], headings: np.ndarray) -> np.ndarray:
+def world_velocities(rows: list[float], headings: np.ndarray) -> np.ndarray:
     """`command_rows` (of one step or of many, concatenated) in the world frame, one heading per row."""
-    table = np.array(rows, dtype=float).reshape(len(rows), 3)
+    table = np.array(rows, dtype=float).reshape(-1, 3)
     local, body_frame = table[:, :2], table[:, 2] != 0.0
     cos, sin = np.cos(headings), np.sin(headings)
     rotated = np.column_stack((cos * local[:, 0] - sin * local[:, 1], sin * local[:, 0] + cos * local[:, 1]))
