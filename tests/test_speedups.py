@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import collections
 import functools
+import itertools
 from pathlib import Path
 from types import MappingProxyType
 
@@ -320,26 +321,101 @@ def test_queue_relays_is_the_python_loop(relayed, waiting, max_bytes):
             results.append((dropped, [list(lane.items()) for lane in lanes], lane_of))
     assert results[0] == results[1] == results[2] == results[3]
     assert all(type(message) is StigPut for lane in results[1][1] for _, (_, message, _) in lane if message is not None)
-@settings(max_examples=500, deadline=None)
-@given(st.lists(st.binary(max_size=6), max_size=8), st.integers(-1, 30))
-def test_take_fitting_is_the_python_loop(sizes, room):
-    """A lane gives its first messages in order while they fit, and keeps the rest in order."""
-    lanes = [{key: (data, ("message", key), None) for key, data in enumerate(sizes)} for _ in range(2)]
-    in_c, in_python = compiled.take_fitting(lanes[0], room), outbox.take_fitting_in_python(lanes[1], room)
-    assert in_c == in_python and list(lanes[0].items()) == list(lanes[1].items())
-    left, taken = in_c
-    assert left == room - sum(len(data) for data, _, _ in taken) and (left >= 0 or not taken)
-    assert [message for _, message, _ in taken] + [message for _, message, _ in lanes[0].values()] == [("message", k) for k in range(len(sizes))]
+# Ints at each edge of msgpack's int forms (fixint, [u]int8..64).
+edge_ints = st.sampled_from([0, 1, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32, 2**63 - 1, 2**63, 2**64 - 1,
+                             -1, -32, -33, -128, -129, -32768, -32769, -(2**31), -(2**31) - 1, -(2**63)])
+# What a robot queues: (kind, text whose length sets the size, vid, key, entry known, replaces its key).
+queued_messages = st.lists(st.tuples(st.sampled_from(list(Kind)), st.text(max_size=24), st.integers(0, 1), st.integers(0, 3),
+                                     st.booleans(), st.booleans()), max_size=40)
 
 
-@settings(max_examples=300, deadline=None)
-@given(st.lists(st.tuples(st.integers(0, 2), st.integers(-3, 3), st.integers(0, 9), st.booleans()), max_size=8))
-def test_put_columns_are_the_python_columns(puts):
-    items = [(b"x", StigPut(vid, key, "v", stamp, 1, 0.0), Entry("v", stamp, 1, 0.0) if known else None)
-             for vid, key, stamp, known in puts]
-    in_c, in_python = compiled.put_columns(items), outbox.put_columns_in_python(items)
-    assert in_c == in_python
-    assert (in_c is None) == (not all(known for *_, known in puts))
+_UNSENDABLE = object()  # a value msgpack cannot carry
+
+
+def _messages(queued: list):
+    """(message, replaces, entry) of each of `queued`, as a script and its relays push them: PUTs and queries under their key, or not."""
+    for kind, text, vid, key, known, keyed in queued:
+        entry = None
+        if kind is Kind.STIG_PUT:
+            message = StigPut(vid, key, text, 1, 0, 0.5)
+            entry = Entry(text, 1, 0, 0.5) if known else None
+        elif kind is Kind.STIG_QUERY:
+            message = messages.StigQuery(vid, key, text, 1, 0, 0.5, 3, key)
+        elif kind is Kind.BROADCAST:
+            message = messages.Broadcast(text, key if known else _UNSENDABLE)
+        elif kind is Kind.SWARM_LIST:
+            message = messages.SwarmList(tuple(range(len(text))))
+        else:
+            message = (messages.SwarmJoin if kind is Kind.SWARM_JOIN else messages.SwarmLeave)(key)
+        yield message, (vid, key) if keyed and kind in (Kind.STIG_PUT, Kind.STIG_QUERY) else None, entry
+
+
+def _queue(box: outbox.Outbox, queued: list) -> None:
+    """Push `queued` into `box`; what cannot be sent is not queued."""
+    for message, replaces, entry in _messages(queued):
+        try:
+            box.push(message, replaces, entry=entry)
+        except (outbox.MessageTooLarge, messages.UnsendableValue):
+            pass
+
+
+@settings(max_examples=400, deadline=None)
+@given(queued_messages, st.lists(st.booleans(), min_size=1), st.integers(0, 40))
+def test_queue_message_is_the_python_push(queued, with_bytes, max_bytes):
+    """A message is queued in its kind's lane, under a new serial key or replacing what waits under its own in any
+    lane, encoded unless its bytes came with it; over `max_bytes` or unsendable, it is not: as in Python."""
+    results = []
+    for queue_message in (compiled.queue_message, outbox.queue_message_in_python):
+        lanes, lane_of, serial, sizes = [{} for _ in Kind], {}, itertools.count(), []
+        for (message, replaces, entry), given_bytes in zip(_messages(queued), itertools.cycle(with_bytes)):
+            encoded = bytes(len(message[0]) if type(message[0]) is str else 1) if given_bytes else None  # a relay's bytes, as they came
+            try:
+                sizes.append(queue_message(lanes, lane_of, outbox._LANE_OF, serial, max_bytes, outbox._pack, message, replaces, encoded, entry))
+            except messages.UnsendableValue:
+                sizes.append("unsendable")
+        results.append((sizes, [list(lane.items()) for lane in lanes], lane_of, next(serial)))
+    assert results[0] == results[1]
+
+
+def _typed(value):
+    """`value` with the type of each part beside it: equal only if built of the same types (a PutRun, not a tuple)."""
+    if isinstance(value, tuple):
+        return type(value), tuple(map(_typed, value))
+    return type(value), value
+
+
+def _packed(pack_packet, lanes: list[dict], room: int, run_min: int, sender: int, seq: int, send_time) -> tuple:
+    """pack_packet's bytes and packet, and the lanes it leaves, in order."""
+    data, packet = pack_packet(lanes, lanes[int(Kind.STIG_PUT)], room, run_min, sender, seq, send_time, outbox._PACKET_TYPES)
+    return data, packet, [list(lane.items()) for lane in lanes]
+
+
+@settings(max_examples=400, deadline=None)
+@given(queued_messages, queued_messages, st.integers(0, 200), st.integers(1, 3), edge_ints | wire_ints, edge_ints | wire_ints,
+       st.floats(allow_nan=False) | st.integers(-3, 3))
+def test_pack_packet_is_the_python_pack(first, then, room, run_min, sender, seq, send_time):
+    """A packet takes the lanes in order while they fit, a lane not taken whole stops the rest, its PUTs indexed
+    in runs when there are run_min and all their entries are known: the same bytes, types and leftovers as in Python."""
+    results = []
+    for pack_packet in (compiled.pack_packet, outbox.pack_packet_in_python):
+        box = outbox.Outbox(room + messages.HEADER_RESERVE)
+        _queue(box, first)
+        packed = [_packed(pack_packet, box._lanes, room, run_min, sender, seq, send_time)]
+        _queue(box, then)  # what waited, and what came since
+        packed.append(_packed(pack_packet, box._lanes, room, run_min, sender, seq, send_time))
+        results.append([(data, _typed(packet), left) for data, packet, left in packed])
+    assert results[0] == results[1]
+    for data, packet, _ in packed:  # the bytes are the packet's, as a receiver decodes them
+        assert decode_packet(data)[:4] == packet[:4] and len(data) <= room + messages.HEADER_RESERVE
+
+
+def test_pack_packet_writes_the_long_array_headers():
+    """16 messages and more take an array16 header, 65536 and more an array32: as msgpack writes them."""
+    for count in (15, 16, 65535, 65536):
+        lanes = [{i: (b"\xc0", None, None) for i in range(count)} for _ in range(2)]
+        in_c = compiled.pack_packet([lanes[0]], None, count, 1, 1, 2, 0.5, outbox._PACKET_TYPES)
+        in_python = outbox.pack_packet_in_python([lanes[1]], None, count, 1, 1, 2, 0.5, outbox._PACKET_TYPES)
+        assert in_c == in_python and in_c[0] == messages.packer.pack([VERSION, 1, 2, 0.5, [None] * count])
 
 
 class _Host:
@@ -465,8 +541,7 @@ def test_the_c_receive_loop_does_what_the_python_loop_does(tmp_path_factory, hel
 def test_the_python_path_gives_the_pinned_runs(tmp_path: Path, case: str) -> None:
     with speedups.python_path():
         assert messages.put_lane is None and stigmergy.store_newer is stigmergy.store_newer_in_python
-        assert outbox.queue_relays is outbox.queue_relays_in_python and outbox.take_fitting is outbox.take_fitting_in_python
-        assert outbox.put_columns is outbox.put_columns_in_python
+        assert outbox.queue_relays is outbox.queue_relays_in_python and outbox.pack_packet is outbox.pack_packet_in_python
         assert receive.accept_packets is receive.accept_packets_in_python and receive.handle_messages is receive.handle_messages_in_python
         assert run_digest(tmp_path, case, decode=True) == GOLDEN[case]
     assert messages.put_lane is compiled.put_lane
@@ -520,6 +595,33 @@ def _receive_through_the_c_loop(value: object, key: str) -> None:
         compiled.handle_messages(accepted, types, stigmergies, None, listeners, print, relay, stats)
 
 
+def _pack_and_queue_through_c(value: object, key: str) -> None:
+    """The send side's C on every path (runs of two stigmergies, a lane left waiting, unknown entries, each refusal)."""
+    types, entry = outbox._PACKET_TYPES, Entry(value, 4, 2, 0.5)
+    other = StigPut(2, key, value, 4, 2, 0.5)
+    lanes = [{}, {}, {(1, key): (b"xy", StigPut(1, key, value, 4, 2, 0.5), entry), (2, key): (b"z", other, entry), 7: (b"w", other, entry)},
+             {8: (b"q", value, None)}]
+    compiled.pack_packet(lanes, lanes[2], 3, 1, 1, 2, 0.5, types)  # two runs; the PUT lane and the one after it wait
+    compiled.pack_packet(lanes, lanes[2], 100, 1, 2**40, -(2**40), 1, types)  # the rest
+    compiled.pack_packet([{key: (b"x", other, None)}], None, 10, 1, 1, 2, 0.5, types)
+    waiting = [{key: (b"x", other, None)}, {key: (value, other, None)}]
+    for lanes, sender in ((waiting, 2**64), (waiting, 1), ([{key: (b"x" * 20, other, None)}], 1)):
+        try:  # an int msgpack cannot carry; bytes that are not; PUTs without their entries, run_min 0
+            compiled.pack_packet(lanes, lanes[0], 10, 0, sender, 2, 0.5, types)
+            raise AssertionError("refused")
+        except (OverflowError, TypeError, IndexError):
+            pass
+    lanes, lane_of, serial = [{} for _ in Kind], {}, itertools.count()
+    for message, encoded, replaces in ((other, b"x", (2, key)), (messages.StigQuery(2, key, value, 4, 2, 0.5, 1, 1), b"y", (2, key)),
+                                       (messages.Broadcast(key, 1), None, None), (other, b"too large", None)):
+        compiled.queue_message(lanes, lane_of, outbox._LANE_OF, serial, 3, outbox._pack, message, replaces, encoded, entry)
+    try:
+        compiled.queue_message(lanes, lane_of, outbox._LANE_OF, serial, 3, outbox._pack, other, None, None, entry)
+        raise AssertionError("an object() was encoded")
+    except messages.UnsendableValue:
+        pass
+
+
 def test_the_c_functions_hold_no_reference_they_do_not_hand_back():
     # A leaked or missing reference count in C shows as a count that moves after results are dropped.
     import sys
@@ -550,9 +652,7 @@ def test_the_c_functions_hold_no_reference_they_do_not_hand_back():
         slices[0], slices[1]
         compiled.queue_relays([{}, {}, {}], {}, 2, 100, outbox._pack, 1, (key,), [0], 0, (good,), slices, (None,), StigPut)
         del slices
-        compiled.take_fitting(lanes[1], 3)  # takes one of the two
-        compiled.take_fitting(lanes[1], 100)
-        compiled.put_columns([(b"x", put, Entry(value, 4, 2, 0.5))]), compiled.put_columns([(b"x", put, None)])
+        _pack_and_queue_through_c(value, key)
         reader = compiled.EntryReader({key: Entry(value, 3, 2, 0.5)}, _Host(), stigmergy.EntryInfo)
         reader(key), reader("other")
         del reader

@@ -1,9 +1,10 @@
 /*
- * Optional C speedups of the runtime's receive path (swarmrt.runtime.messages, .receive, .stigmergy, .outbox).
+ * Optional C speedups of the runtime's receive path and out-queue (swarmrt.runtime.messages, .receive, .stigmergy, .outbox).
  *
  * At scale a robot's step is dominated by the stigmergy PUTs it hears, most of them copies of
  * entries it already holds (Buzz floods every PUT on), and the relays of the rest, packed again into full packets;
- * at small swarms, by the receive loop's own turns (accept_packets, handle_messages). These functions do, per PUT, what
+ * at small swarms, by the receive loop's own turns (accept_packets, handle_messages) and the out-queue's (queue_message,
+ * pack_packet: the Python around their small steps cost more than the steps). These functions do, per PUT, what
  * the Python code does, at C speed; each accepts and returns exactly what its Python
  * counterpart would (tests/test_speedups.py compares them on generated inputs). Without this
  * module the runtime takes the Python path, with the same results.
@@ -59,11 +60,12 @@ static PyObject *named_slice(PyTypeObject *type, PyObject *put, Py_ssize_t first
     return made;
 }
 
-/* A new tuple of `size` items, taking the reference of each; NULL, with every item released, if an item
- * is NULL (its error set) or the tuple cannot be made. Cheaper than Py_BuildValue, which parses its format. */
-static PyObject *tuple_taking(Py_ssize_t size, PyObject **items)
+/* A new `type` (a tuple, or a tuple type such as a named tuple) of `size` items, taking the reference of each;
+ * NULL, with every item released, if an item is NULL (its error set) or it cannot be made. Cheaper than
+ * Py_BuildValue, which parses its format, or than calling the type. */
+static PyObject *instance_taking(PyTypeObject *type, Py_ssize_t size, PyObject **items)
 {
-    PyObject *tuple = PyTuple_New(size);
+    PyObject *tuple = type == &PyTuple_Type ? PyTuple_New(size) : type->tp_alloc(type, size);
     for (Py_ssize_t i = 0; tuple != NULL && i < size; i++)
         if (items[i] == NULL)
             Py_CLEAR(tuple);
@@ -74,6 +76,12 @@ static PyObject *tuple_taking(Py_ssize_t size, PyObject **items)
             Py_XDECREF(items[i]);
     }
     return tuple;
+}
+
+/* A new tuple of `size` items, taking the reference of each (instance_taking). */
+static PyObject *tuple_taking(Py_ssize_t size, PyObject **items)
+{
+    return instance_taking(&PyTuple_Type, size, items);
 }
 
 PyDoc_STRVAR(put_lane_doc,
@@ -267,12 +275,47 @@ static int discard(PyObject *lanes, PyObject *lane_number, PyObject *key)
     if (was == -1 && PyErr_Occurred())
         return -1;
     if (was < 0 || was >= PyList_GET_SIZE(lanes) || !PyDict_CheckExact(PyList_GET_ITEM(lanes, was))) {
-        PyErr_SetString(PyExc_ValueError, "queue_relays: lane_of names no lane");
+        PyErr_SetString(PyExc_ValueError, "the out-queue's lane_of names no lane");
         return -1;
     }
     PyObject *lane = PyList_GET_ITEM(lanes, was);
     int present = PyDict_Contains(lane, key);
     return present <= 0 ? present : PyDict_DelItem(lane, key);
+}
+
+/* pack((kind, *message)): a message's wire bytes, its kind (lane number) first; NULL with an exception set. */
+static PyObject *pack_with_kind(PyObject *pack, PyObject *kind, PyObject *message)
+{
+    Py_ssize_t size = PyTuple_GET_SIZE(message);
+    PyObject *kind_first = PyTuple_New(size + 1);
+    if (kind_first == NULL)
+        return NULL;
+    PyTuple_SET_ITEM(kind_first, 0, Py_NewRef(kind));
+    for (Py_ssize_t f = 0; f < size; f++)
+        PyTuple_SET_ITEM(kind_first, f + 1, Py_NewRef(PyTuple_GET_ITEM(message, f)));
+    PyObject *bytes = PyObject_CallOneArg(pack, kind_first);
+    Py_DECREF(kind_first);
+    return bytes;
+}
+
+/* outbox._enqueue: queue `item` in `lane` (lanes[lane_number]) under `replaces`, first dropping what waits under
+ * that key in the lane it was last queued in (lane_of[replaces]) if another; 0, or -1 with an exception set. */
+static int enqueue(PyObject *lanes, PyObject *lane_of, PyObject *lane, PyObject *lane_number, PyObject *replaces, PyObject *item)
+{
+    PyObject *previous = PyDict_GetItemWithError(lane_of, replaces); /* borrowed */
+    Py_XINCREF(previous);
+    int ok = previous != NULL || !PyErr_Occurred();
+    int moved = ok && (previous == NULL ? 1 : PyObject_RichCompareBool(previous, lane_number, Py_NE));
+    if (moved < 0)
+        ok = moved = 0;
+    if (ok && moved && previous != NULL)
+        ok = discard(lanes, previous, replaces) == 0;
+    Py_XDECREF(previous);
+    if (ok && moved)
+        ok = PyDict_SetItem(lane_of, replaces, lane_number) == 0;
+    if (ok)
+        ok = PyDict_SetItem(lane, replaces, item) == 0;
+    return ok ? 0 : -1;
 }
 
 PyDoc_STRVAR(queue_relays_doc,
@@ -345,15 +388,7 @@ static PyObject *queue_relays(PyObject *module, PyObject *const *args, Py_ssize_
         if (bytes == NULL && put_type != NULL) {
             bytes = PyObject_CallOneArg(pack, given); /* a raw PUT starts with its kind, the PUT lane's number */
         } else if (bytes == NULL) {
-            Py_ssize_t size = PyTuple_GET_SIZE(message);
-            PyObject *kind_first = PyTuple_New(size + 1);
-            if (kind_first != NULL) {
-                PyTuple_SET_ITEM(kind_first, 0, Py_NewRef(lane_number));
-                for (Py_ssize_t f = 0; f < size; f++)
-                    PyTuple_SET_ITEM(kind_first, f + 1, Py_NewRef(PyTuple_GET_ITEM(message, f)));
-                bytes = PyObject_CallOneArg(pack, kind_first);
-                Py_DECREF(kind_first);
-            }
+            bytes = pack_with_kind(pack, lane_number, message);
         }
         if (bytes == NULL) {
             Py_DECREF(message);
@@ -376,20 +411,7 @@ static PyObject *queue_relays(PyObject *module, PyObject *const *args, Py_ssize_
             Py_XDECREF(replaces);
             return NULL;
         }
-        /* The lane the key was last queued in (Outbox.push): a waiting message there is dropped. */
-        PyObject *previous = PyDict_GetItemWithError(lane_of, replaces); /* borrowed */
-        Py_XINCREF(previous);
-        int ok = previous != NULL || !PyErr_Occurred();
-        int moved = ok && (previous == NULL ? 1 : PyObject_RichCompareBool(previous, lane_number, Py_NE));
-        if (moved < 0)
-            ok = moved = 0;
-        if (ok && moved && previous != NULL)
-            ok = discard(lanes, previous, replaces) == 0;
-        Py_XDECREF(previous);
-        if (ok && moved)
-            ok = PyDict_SetItem(lane_of, replaces, lane_number) == 0;
-        if (ok)
-            ok = PyDict_SetItem(lane, replaces, queued) == 0;
+        int ok = enqueue(lanes, lane_of, lane, lane_number, replaces, queued) == 0;
         Py_DECREF(replaces);
         Py_DECREF(queued);
         if (!ok)
@@ -398,36 +420,157 @@ static PyObject *queue_relays(PyObject *module, PyObject *const *args, Py_ssize_
     return PyLong_FromSsize_t(dropped);
 }
 
-PyDoc_STRVAR(take_fitting_doc,
-"take_fitting(lane, room) -> (room_left, items)\n\n"
-"Take from `lane` (an Outbox lane: a dict of key -> (bytes, message, entry)) its first items, in order,\n"
-"while their bytes fit in `room`; they are removed from the lane and returned in order, with the room left.");
+/* -- The send side: Outbox.push and Outbox.pack ------------------------------------------ */
 
-static PyObject *take_fitting(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+PyDoc_STRVAR(queue_message_doc,
+"queue_message(lanes, lane_of, kinds, serial, max_bytes, pack, message, replaces, encoded, entry) -> size\n\n"
+"outbox.queue_message_in_python: Outbox.push on an outbox's lanes, lane_of and serial (an iterator of keys),\n"
+"`kinds` its lane number by message type; returns the message's size, and queues nothing if over `max_bytes`.");
+
+static PyObject *queue_message(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
 {
-    if (nargs != 2 || !PyDict_CheckExact(args[0]) || !PyLong_CheckExact(args[1])) {
-        PyErr_SetString(PyExc_TypeError, "take_fitting(lane: dict, room: int)");
+    if (nargs != 10 || !PyList_CheckExact(args[0]) || !PyDict_CheckExact(args[1]) || !PyDict_CheckExact(args[2])
+        || !PyIter_Check(args[3]) || !PyLong_CheckExact(args[4])) {
+        PyErr_SetString(PyExc_TypeError, "queue_message(lanes: list, lane_of: dict, kinds: dict, serial: iterator, max_bytes: int, pack, "
+                                         "message, replaces, encoded: bytes | None, entry)");
         return NULL;
     }
-    PyObject *lane = args[0];
-    Py_ssize_t room = PyLong_AsSsize_t(args[1]);
-    if (room == -1 && PyErr_Occurred())
+    PyObject *lanes = args[0], *lane_of = args[1], *serial = args[3], *pack = args[5], *message = args[6], *replaces = args[7];
+    Py_ssize_t max_bytes = PyLong_AsSsize_t(args[4]);
+    if (max_bytes == -1 && PyErr_Occurred())
         return NULL;
-    PyObject *keys = PyList_New(0), *items = PyList_New(0);
-    if (keys == NULL || items == NULL)
-        goto fail;
+    PyObject *lane_number = PyDict_GetItemWithError(args[2], (PyObject *)Py_TYPE(message)); /* borrowed */
+    if (lane_number == NULL) {
+        if (!PyErr_Occurred())
+            PyErr_SetObject(PyExc_KeyError, (PyObject *)Py_TYPE(message));
+        return NULL;
+    }
+    Py_ssize_t lane_index = PyLong_AsSsize_t(lane_number);
+    if (lane_index == -1 && PyErr_Occurred())
+        return NULL;
+    if (lane_index < 0 || lane_index >= PyList_GET_SIZE(lanes) || !PyDict_CheckExact(PyList_GET_ITEM(lanes, lane_index))) {
+        PyErr_SetString(PyExc_ValueError, "queue_message: kinds names no lane");
+        return NULL;
+    }
+    PyObject *lane = PyList_GET_ITEM(lanes, lane_index), *encoded;
+    if (args[8] != Py_None) {
+        encoded = Py_NewRef(args[8]);
+    } else if (PyTuple_Check(message)) {
+        encoded = pack_with_kind(pack, lane_number, message);
+    } else {
+        PyErr_SetString(PyExc_TypeError, "queue_message: messages are tuples");
+        return NULL;
+    }
+    Py_ssize_t size = encoded == NULL ? -1 : PyObject_Length(encoded);
+    if (size < 0 || size > max_bytes) {
+        Py_XDECREF(encoded);
+        return size < 0 ? NULL : PyLong_FromSsize_t(size);
+    }
+    PyObject *item = tuple_taking(3, (PyObject *[]){encoded, Py_NewRef(message), Py_NewRef(args[9])});
+    int ok = item != NULL;
+    if (ok && replaces == Py_None) {
+        PyObject *key = PyIter_Next(serial);
+        if (key == NULL && !PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "queue_message: the serial keys ran out");
+        ok = key != NULL && PyDict_SetItem(lane, key, item) == 0;
+        Py_XDECREF(key);
+    } else if (ok) {
+        ok = enqueue(lanes, lane_of, lane, lane_number, replaces, item) == 0;
+    }
+    Py_XDECREF(item);
+    return ok ? PyLong_FromSsize_t(size) : NULL;
+}
+
+/* The version every packet starts with (messages.VERSION): a packet is [VERSION, sender, seq, send_time, [message, ...]]. */
+#define WIRE_VERSION 1
+/* The most bytes a packet's header takes before its messages: array header, version, two int64, a float64, array32 header. */
+#define HEADER_MAX (1 + 1 + 9 + 9 + 9 + 5)
+
+/* Write the `width` low bytes of `value` at `out`, big-endian (msgpack's order). */
+static void put_big_endian(unsigned char *out, unsigned long long value, int width)
+{
+    for (int i = width - 1; i >= 0; i--, value >>= 8)
+        out[i] = (unsigned char)value;
+}
+
+/* Write a msgpack type byte and a `width`-byte big-endian value at `out`; returns the bytes written. */
+static Py_ssize_t put_typed(unsigned char *out, unsigned char type, unsigned long long value, int width)
+{
+    out[0] = type;
+    put_big_endian(out + 1, value, width);
+    return 1 + width;
+}
+
+/* Write the int `value` at `out` in the form msgpack's packer gives it (the shortest of fixint, [u]int8..64);
+ * returns the bytes written, or -1 with OverflowError set where msgpack cannot carry it. */
+static Py_ssize_t put_int(unsigned char *out, PyObject *value)
+{
+    int overflow = 0;
+    long long number = PyLong_AsLongLongAndOverflow(value, &overflow);
+    if (overflow == 0 && number == -1 && PyErr_Occurred())
+        return -1;
+    if (overflow == 0 && number < 0) {
+        if (number >= -32) {
+            out[0] = (unsigned char)number; /* negative fixint: 0xe0..0xff */
+            return 1;
+        }
+        if (number >= INT8_MIN)
+            return put_typed(out, 0xd0, (unsigned long long)number, 1);
+        if (number >= INT16_MIN)
+            return put_typed(out, 0xd1, (unsigned long long)number, 2);
+        if (number >= INT32_MIN)
+            return put_typed(out, 0xd2, (unsigned long long)number, 4);
+        return put_typed(out, 0xd3, (unsigned long long)number, 8);
+    }
+    if (overflow < 0) {
+        PyErr_SetString(PyExc_OverflowError, "pack_packet: an int below -2**63");
+        return -1;
+    }
+    unsigned long long positive = overflow == 0 ? (unsigned long long)number : PyLong_AsUnsignedLongLong(value);
+    if (positive == (unsigned long long)-1 && PyErr_Occurred())
+        return -1;
+    if (positive < 0x80) {
+        out[0] = (unsigned char)positive; /* positive fixint */
+        return 1;
+    }
+    if (positive <= UINT8_MAX)
+        return put_typed(out, 0xcc, positive, 1);
+    if (positive <= UINT16_MAX)
+        return put_typed(out, 0xcd, positive, 2);
+    if (positive <= UINT32_MAX)
+        return put_typed(out, 0xce, positive, 4);
+    return put_typed(out, 0xcf, positive, 8);
+}
+
+/* Write a msgpack array header of `count` items at `out` (fixarray, array16 or array32); returns the bytes written. */
+static Py_ssize_t put_array_header(unsigned char *out, Py_ssize_t count)
+{
+    if (count < 16) {
+        out[0] = (unsigned char)(0x90 | count);
+        return 1;
+    }
+    return count <= UINT16_MAX ? put_typed(out, 0xdc, (unsigned long long)count, 2) : put_typed(out, 0xdd, (unsigned long long)count, 4);
+}
+
+/* Move into `taken` the first items of `lane` (an Outbox lane: a dict of key -> (bytes, message, entry)), in
+ * order, while their bytes fit in *room, which goes down by theirs; 0, or -1 with an exception set. */
+static int take_fitting(PyObject *lane, Py_ssize_t *room, PyObject *taken)
+{
+    PyObject *keys = PyList_New(0);
+    if (keys == NULL)
+        return -1;
     PyObject *key, *item;
     Py_ssize_t position = 0;
     while (PyDict_Next(lane, &position, &key, &item)) { /* borrowed; the lane is not changed while walked */
         if (!PyTuple_Check(item) || PyTuple_GET_SIZE(item) != 3 || !PyBytes_Check(PyTuple_GET_ITEM(item, 0))) {
-            PyErr_SetString(PyExc_TypeError, "take_fitting: lane items are (bytes, message, entry)");
+            PyErr_SetString(PyExc_TypeError, "pack_packet: lane items are (bytes, message, entry)");
             goto fail;
         }
         Py_ssize_t size = PyBytes_GET_SIZE(PyTuple_GET_ITEM(item, 0));
-        if (size > room)
+        if (size > *room)
             break;
-        room -= size;
-        if (PyList_Append(keys, key) < 0 || PyList_Append(items, item) < 0)
+        *room -= size;
+        if (PyList_Append(keys, key) < 0 || PyList_Append(taken, item) < 0)
             goto fail;
     }
     if (PyList_GET_SIZE(keys) == PyDict_GET_SIZE(lane))
@@ -437,53 +580,179 @@ static PyObject *take_fitting(PyObject *module, PyObject *const *args, Py_ssize_
             if (PyDict_DelItem(lane, PyList_GET_ITEM(keys, i)) < 0)
                 goto fail;
     Py_DECREF(keys);
-    return tuple_taking(2, (PyObject *[]){PyLong_FromSsize_t(room), items});
+    return 0;
 fail:
-    Py_XDECREF(keys);
-    Py_XDECREF(items);
-    return NULL;
+    Py_DECREF(keys);
+    return -1;
 }
 
-PyDoc_STRVAR(put_columns_doc,
-"put_columns(items) -> (vids, keys, timestamps, entries) | None\n\n"
-"The columns of queued PUTs `items` (a list of (bytes, StigPut, entry)): each PUT's stigmergy id, key and\n"
-"timestamp, and its entry; None if an entry is None (not known).");
-
-static PyObject *put_columns(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+/* The PUTs taken[first:] (Outbox items of StigPuts, at `first` of the packet's messages) as runs of one stigmergy
+ * each, a tuple of run_type (PutRun) as messages.put_runs makes them; None if an entry is None (not known). */
+static PyObject *put_runs_of(PyObject *taken, Py_ssize_t first, PyTypeObject *run_type)
 {
-    if (nargs != 1 || !PyList_CheckExact(args[0])) {
-        PyErr_SetString(PyExc_TypeError, "put_columns(items: list)");
+    Py_ssize_t count = PyList_GET_SIZE(taken) - first;
+    if (count == 0) { /* messages.put_runs has no first stigmergy to read */
+        PyErr_SetString(PyExc_IndexError, "pack_packet: no PUTs to make runs of (run_min 0)");
         return NULL;
     }
-    PyObject *items = args[0];
-    Py_ssize_t count = PyList_GET_SIZE(items);
     for (Py_ssize_t i = 0; i < count; i++) {
-        PyObject *item = PyList_GET_ITEM(items, i);
-        if (!PyTuple_Check(item) || PyTuple_GET_SIZE(item) != 3 || !PyTuple_Check(PyTuple_GET_ITEM(item, 1))
-            || PyTuple_GET_SIZE(PyTuple_GET_ITEM(item, 1)) < 4) {
-            PyErr_SetString(PyExc_TypeError, "put_columns: items are (bytes, StigPut, entry)");
+        PyObject *item = PyList_GET_ITEM(taken, first + i);
+        if (!PyTuple_Check(PyTuple_GET_ITEM(item, 1)) || PyTuple_GET_SIZE(PyTuple_GET_ITEM(item, 1)) < 4) {
+            PyErr_SetString(PyExc_TypeError, "pack_packet: the PUT lane's messages are StigPuts");
             return NULL;
         }
         if (PyTuple_GET_ITEM(item, 2) == Py_None)
             Py_RETURN_NONE;
     }
+    /* The columns: each PUT's vid, key and timestamp (a StigPut is vid, key, value, timestamp, ...), and its entry. */
     PyObject *columns[4] = {PyTuple_New(count), PyTuple_New(count), PyTuple_New(count), PyTuple_New(count)};
+    PyObject *runs = NULL;
+    if (columns[0] == NULL || columns[1] == NULL || columns[2] == NULL || columns[3] == NULL)
+        goto done;
+    for (Py_ssize_t i = 0; i < count; i++) {
+        PyObject *item = PyList_GET_ITEM(taken, first + i), *put = PyTuple_GET_ITEM(item, 1);
+        PyObject *fields[4] = {PyTuple_GET_ITEM(put, 0), PyTuple_GET_ITEM(put, 1), PyTuple_GET_ITEM(put, 3), PyTuple_GET_ITEM(item, 2)};
+        for (int c = 0; c < 4; c++)
+            PyTuple_SET_ITEM(columns[c], i, Py_NewRef(fields[c]));
+    }
+    PyObject *vids = columns[0];
+    Py_ssize_t same = 1; /* how many PUTs lead of the first one's stigmergy */
+    while (same < count) {
+        int equal = PyObject_RichCompareBool(PyTuple_GET_ITEM(vids, same), PyTuple_GET_ITEM(vids, 0), Py_EQ);
+        if (equal < 0)
+            goto done;
+        if (!equal)
+            break;
+        same++;
+    }
+    if (same == count) { /* the usual case: one stigmergy, its run the columns themselves */
+        PyObject *run = instance_taking(run_type, 5, (PyObject *[]){Py_NewRef(PyTuple_GET_ITEM(vids, 0)), PyLong_FromSsize_t(first),
+                                                                    Py_NewRef(columns[1]), Py_NewRef(columns[2]), Py_NewRef(columns[3])});
+        runs = tuple_taking(1, &run);
+        goto done;
+    }
+    PyObject *list = PyList_New(0);
+    for (Py_ssize_t begin = 0, end = 1; list != NULL && end <= count; end++) {
+        int boundary = end == count;
+        if (!boundary) {
+            PyObject *other = PyObject_RichCompare(PyTuple_GET_ITEM(vids, end), PyTuple_GET_ITEM(vids, begin), Py_NE);
+            boundary = other == NULL ? -1 : PyObject_IsTrue(other);
+            Py_XDECREF(other);
+        }
+        if (boundary == 0)
+            continue;
+        PyObject *run = boundary < 0 ? NULL : instance_taking(run_type, 5, (PyObject *[]){
+            Py_NewRef(PyTuple_GET_ITEM(vids, begin)), PyLong_FromSsize_t(first + begin), PyTuple_GetSlice(columns[1], begin, end),
+            PyTuple_GetSlice(columns[2], begin, end), PyTuple_GetSlice(columns[3], begin, end)});
+        if (run == NULL || PyList_Append(list, run) < 0)
+            Py_CLEAR(list);
+        Py_XDECREF(run);
+        begin = end;
+    }
+    runs = list == NULL ? NULL : PyList_AsTuple(list);
+    Py_XDECREF(list);
+done:
     for (int c = 0; c < 4; c++)
-        if (columns[c] == NULL) {
-            for (int d = 0; d < 4; d++)
-                Py_XDECREF(columns[d]);
+        Py_XDECREF(columns[c]);
+    return runs;
+}
+
+PyDoc_STRVAR(pack_packet_doc,
+"pack_packet(lanes, put_lane, room, run_min, sender, seq, send_time, types) -> (bytes, packet)\n\n"
+"outbox.pack_packet_in_python: take from `lanes` (an Outbox's lanes, in priority order) the first items\n"
+"while their bytes fit in `room`, a lane not taken whole stopping the lanes after it, and return the\n"
+"packet's bytes (messages.encode_packet's) and the packet as its receivers decode it, a types[0] (Packet)\n"
+"whose `puts` are the runs (types[1], PutRun) of what `put_lane` gave, when it gave at least `run_min`\n"
+"and knows each entry, else None. `sender` and `seq` are ints msgpack carries.");
+
+static PyObject *pack_packet(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 8 || !PyList_CheckExact(args[0]) || !PyLong_CheckExact(args[2]) || !PyLong_CheckExact(args[3])
+        || !PyLong_CheckExact(args[4]) || !PyLong_CheckExact(args[5]) || !PyTuple_CheckExact(args[7]) || PyTuple_GET_SIZE(args[7]) != 2) {
+        PyErr_SetString(PyExc_TypeError, "pack_packet(lanes: list, put_lane: dict, room: int, run_min: int, sender: int, seq: int, "
+                                         "send_time: float, types: (Packet, PutRun))");
+        return NULL;
+    }
+    for (int t = 0; t < 2; t++)
+        if (!PyType_Check(PyTuple_GET_ITEM(args[7], t)) || !PyType_IsSubtype((PyTypeObject *)PyTuple_GET_ITEM(args[7], t), &PyTuple_Type)) {
+            PyErr_SetString(PyExc_TypeError, "pack_packet: types are (Packet, PutRun), tuple types");
             return NULL;
         }
-    for (Py_ssize_t i = 0; i < count; i++) {
-        PyObject *item = PyList_GET_ITEM(items, i), *put = PyTuple_GET_ITEM(item, 1);
-        /* A StigPut is (vid, key, value, timestamp, writer, origin_time). */
-        PyObject *fields[4] = {PyTuple_GET_ITEM(put, 0), PyTuple_GET_ITEM(put, 1), PyTuple_GET_ITEM(put, 3), PyTuple_GET_ITEM(item, 2)};
-        for (int c = 0; c < 4; c++) {
-            Py_INCREF(fields[c]);
-            PyTuple_SET_ITEM(columns[c], i, fields[c]);
-        }
+    PyObject *lanes = args[0], *put_lane = args[1], *sender = args[4], *seq = args[5];
+    PyTypeObject *packet_type = (PyTypeObject *)PyTuple_GET_ITEM(args[7], 0), *run_type = (PyTypeObject *)PyTuple_GET_ITEM(args[7], 1);
+    Py_ssize_t room = PyLong_AsSsize_t(args[2]), run_min = PyLong_AsSsize_t(args[3]);
+    if (PyErr_Occurred())
+        return NULL;
+    unsigned char header[HEADER_MAX];
+    Py_ssize_t header_size = put_array_header(header, 5);
+    header[header_size++] = WIRE_VERSION;
+    Py_ssize_t sender_size = put_int(header + header_size, sender);
+    Py_ssize_t seq_size = sender_size < 0 ? -1 : put_int(header + header_size + sender_size, seq);
+    if (seq_size < 0)
+        return NULL;
+    header_size += sender_size + seq_size;
+    PyObject *send_time = PyNumber_Float(args[6]); /* float(send_time): the packet keeps it */
+    if (send_time == NULL)
+        return NULL;
+    header[header_size] = 0xcb; /* float64 */
+    if (PyFloat_Pack8(PyFloat_AS_DOUBLE(send_time), (char *)header + header_size + 1, 0) < 0) {
+        Py_DECREF(send_time);
+        return NULL;
     }
-    return tuple_taking(4, columns);
+    header_size += 9;
+    PyObject *taken = PyList_New(0), *puts = Py_NewRef(Py_None), *messages = NULL, *chosen = NULL, *data = NULL;
+    if (taken == NULL)
+        goto fail;
+    for (Py_ssize_t l = 0; l < PyList_GET_SIZE(lanes); l++) {
+        PyObject *lane = PyList_GET_ITEM(lanes, l);
+        if (!PyDict_CheckExact(lane)) {
+            PyErr_SetString(PyExc_TypeError, "pack_packet: lanes are dicts");
+            goto fail;
+        }
+        if (PyDict_GET_SIZE(lane) == 0)
+            continue;
+        Py_ssize_t first = PyList_GET_SIZE(taken);
+        if (take_fitting(lane, &room, taken) < 0)
+            goto fail;
+        if (lane == put_lane && PyList_GET_SIZE(taken) - first >= run_min) {
+            Py_SETREF(puts, put_runs_of(taken, first, run_type));
+            if (puts == NULL)
+                goto fail;
+        }
+        if (PyDict_GET_SIZE(lane) > 0)
+            break; /* strict priority: a waiting message is not overtaken by a lower lane */
+    }
+    Py_ssize_t count = PyList_GET_SIZE(taken);
+    header_size += put_array_header(header + header_size, count);
+    Py_ssize_t size = header_size;
+    for (Py_ssize_t i = 0; i < count; i++)
+        size += PyBytes_GET_SIZE(PyTuple_GET_ITEM(PyList_GET_ITEM(taken, i), 0));
+    messages = PyTuple_New(count);
+    chosen = PyTuple_New(count);
+    data = PyBytes_FromStringAndSize(NULL, size);
+    if (messages == NULL || chosen == NULL || data == NULL)
+        goto fail;
+    char *out = PyBytes_AS_STRING(data);
+    memcpy(out, header, (size_t)header_size);
+    Py_ssize_t at = header_size;
+    for (Py_ssize_t i = 0; i < count; i++) {
+        PyObject *item = PyList_GET_ITEM(taken, i), *bytes = PyTuple_GET_ITEM(item, 0);
+        memcpy(out + at, PyBytes_AS_STRING(bytes), (size_t)PyBytes_GET_SIZE(bytes));
+        at += PyBytes_GET_SIZE(bytes);
+        PyTuple_SET_ITEM(chosen, i, Py_NewRef(bytes));
+        PyTuple_SET_ITEM(messages, i, Py_NewRef(PyTuple_GET_ITEM(item, 1)));
+    }
+    Py_DECREF(taken);
+    PyObject *packet = instance_taking(packet_type, 6, (PyObject *[]){Py_NewRef(sender), Py_NewRef(seq), send_time, messages, chosen, puts});
+    return tuple_taking(2, (PyObject *[]){data, packet});
+fail:
+    Py_DECREF(send_time);
+    Py_XDECREF(taken);
+    Py_XDECREF(puts);
+    Py_XDECREF(messages);
+    Py_XDECREF(chosen);
+    Py_XDECREF(data);
+    return NULL;
 }
 
 /* -- MessageBytes: each message's wire bytes, sliced from a decoded packet ---------------- */
@@ -1051,8 +1320,8 @@ static PyMethodDef methods[] = {
     {"put_lane", (PyCFunction)(void (*)(void))put_lane, METH_FASTCALL, put_lane_doc},
     {"store_newer", (PyCFunction)(void (*)(void))store_newer, METH_FASTCALL, store_newer_doc},
     {"queue_relays", (PyCFunction)(void (*)(void))queue_relays, METH_FASTCALL, queue_relays_doc},
-    {"take_fitting", (PyCFunction)(void (*)(void))take_fitting, METH_FASTCALL, take_fitting_doc},
-    {"put_columns", (PyCFunction)(void (*)(void))put_columns, METH_FASTCALL, put_columns_doc},
+    {"queue_message", (PyCFunction)(void (*)(void))queue_message, METH_FASTCALL, queue_message_doc},
+    {"pack_packet", (PyCFunction)(void (*)(void))pack_packet, METH_FASTCALL, pack_packet_doc},
     {"message_bytes", (PyCFunction)message_bytes, METH_O, message_bytes_doc},
     {"accept_packets", (PyCFunction)(void (*)(void))accept_packets, METH_FASTCALL, accept_packets_doc},
     {"handle_messages", (PyCFunction)(void (*)(void))handle_messages, METH_FASTCALL, handle_messages_doc},
@@ -1062,7 +1331,7 @@ static PyMethodDef methods[] = {
 static struct PyModuleDef speedups = {
     .m_base = PyModuleDef_HEAD_INIT,
     .m_name = "swarmrt.runtime._speedups",
-    .m_doc = "Optional C speedups of the runtime's receive path.",
+    .m_doc = "Optional C speedups of the runtime's receive path and out-queue.",
     .m_size = -1,
     .m_methods = methods,
 };

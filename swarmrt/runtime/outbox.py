@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import functools
 import itertools
-from collections.abc import Hashable, Sequence
+from collections.abc import Hashable, Iterator, Sequence
 from operator import itemgetter
 from typing import Any
 
@@ -34,6 +34,7 @@ _first, _second, _third, _fourth = itemgetter(0), itemgetter(1), itemgetter(2), 
 # path); the check of a run costs less per PUT than one by one at every length.
 RUN_MIN = 1
 _NO_COLUMNS = ((), (), ())  # an empty packet's bytes, messages and entries
+_PACKET_TYPES = (Packet, PutRun)  # what pack_packet builds: the packet as decoded, and its runs of PUTs
 
 
 def _enqueue(lanes: list[dict], lane_of: dict, lane: int, replaces: Hashable, item: tuple[bytes, Message, Any]) -> None:
@@ -69,8 +70,29 @@ def queue_relays_in_python(lanes: list[dict], lane_of: dict, lane: int, max_byte
 queue_relays = speedups.bind(__name__, "queue_relays", queue_relays_in_python)
 
 
-def take_fitting_in_python(lane: dict, room: int) -> tuple[int, list[tuple[bytes, Message, Any]]]:
-    """`_speedups.take_fitting` in Python: remove and return the lane's first items while their bytes fit in `room`."""
+def queue_message_in_python(lanes: list[dict], lane_of: dict, kinds: dict[type, int], serial: Iterator[int], max_bytes: int, pack: Any,
+                            message: Message, replaces: Hashable | None, encoded: bytes | None, entry: Any) -> int:
+    """`_speedups.queue_message` in Python: `Outbox.push` on the outbox's lanes, lane_of and serial keys, `kinds` the
+    lane of each message type; returns the encoded size, and queues nothing if over `max_bytes`."""
+    lane = kinds[type(message)]
+    if encoded is None:
+        # encode_message, with the kind as a plain int (the same bytes); a tuple's + costs half of (lane, *message)
+        encoded = pack((lane,) + message)
+    size = len(encoded)
+    if size > max_bytes:
+        return size
+    if replaces is None:
+        lanes[lane][next(serial)] = (encoded, message, entry)
+    else:
+        _enqueue(lanes, lane_of, lane, replaces, (encoded, message, entry))
+    return size
+
+
+queue_message = speedups.bind(__name__, "queue_message", queue_message_in_python)
+
+
+def _take_fitting(lane: dict, room: int) -> tuple[int, list[tuple[bytes, Message, Any]]]:
+    """Remove and return the lane's first items while their bytes fit in `room`, with the room left."""
     taken = []
     for key, (encoded, _message, _entry) in lane.items():
         if len(encoded) > room:
@@ -80,7 +102,43 @@ def take_fitting_in_python(lane: dict, room: int) -> tuple[int, list[tuple[bytes
     return room, list(map(lane.pop, taken))
 
 
-take_fitting = speedups.bind(__name__, "take_fitting", take_fitting_in_python)
+def _put_runs(start: int, items: list[tuple[bytes, StigPut, Any]]) -> tuple[PutRun, ...] | None:
+    """The PUTs `items` (taken into a packet at `start`) as runs of one stigmergy each; None if an entry is unknown."""
+    entries = tuple(map(_third, items))
+    if not all(entries):  # an entry is a 4-tuple or None: truth is a cheaper test than == None
+        return None
+    puts = tuple(map(_second, items))
+    return put_runs(start, tuple(map(_first, puts)), tuple(map(_second, puts)), tuple(map(_fourth, puts)), entries)
+
+
+def pack_packet_in_python(lanes: list[dict], put_lane: dict, room: int, run_min: int, sender: int, seq: int, send_time: float,
+                          types: tuple[type, type]) -> tuple[bytes, Packet]:
+    """`_speedups.pack_packet` in Python: `Outbox.pack` on its lanes; returns the packet's bytes and the packet decoded.
+
+    Takes each lane's first items in priority order while their bytes fit in `room`; a lane not
+    taken whole stops the lanes after it. The packet is a types[0] (Packet), with `puts` indexing
+    the PUTs `put_lane` gave (runs of types[1], PutRun, as messages.put_runs makes them) when it
+    gave at least `run_min` and knows each one's entry, else None.
+    """
+    packet_type, _run_type = types  # messages.put_runs makes its PutRuns itself
+    taken: list[tuple[bytes, Message, Any]] = []
+    puts = None
+    for lane in lanes:
+        if not lane:
+            continue
+        room, items = _take_fitting(lane, room)
+        if lane is put_lane and len(items) >= run_min:
+            puts = _put_runs(len(taken), items)
+        taken += items
+        if lane:
+            break  # strict priority: a waiting message is not overtaken by a lower lane
+    # The columns of the items in one pass (a map per column costs more).
+    chosen, messages, _entries = zip(*taken) if taken else _NO_COLUMNS
+    send_time = float(send_time)
+    return encode_packet(sender, seq, send_time, chosen), _new_tuple(packet_type, (sender, seq, send_time, messages, chosen, puts))
+
+
+pack_packet = speedups.bind(__name__, "pack_packet", pack_packet_in_python)
 
 
 class MessageTooLarge(ValueError):
@@ -114,63 +172,18 @@ class Outbox:
         `Packet.puts`). Returns the encoded size. Raises MessageTooLarge (the message can
         never be sent) or messages.UnsendableValue; nothing is queued then.
         """
-        lane = _LANE_OF[type(message)]
-        if encoded is None:
-            # encode_message, with the kind as a plain int (the same bytes); a tuple's + costs half of (lane, *message)
-            encoded = _pack((lane,) + message)
-        size = len(encoded)
+        size = queue_message(self._lanes, self._lane_of, _LANE_OF, self._serial, self.max_message_bytes, _pack, message, replaces, encoded, entry)
         if size > self.max_message_bytes:
             raise MessageTooLarge(
                 f"{type(message).__name__} of {size} bytes exceeds the "
                 f"{self.max_message_bytes}-byte message limit of a {self.packet_bytes}-byte packet (link.packet_bytes)"
             )
-        if replaces is None:
-            self._lanes[lane][next(self._serial)] = (encoded, message, entry)
-        else:
-            _enqueue(self._lanes, self._lane_of, lane, replaces, (encoded, message, entry))
         return size
-
 
     def __len__(self) -> int:
         return sum(len(lane) for lane in self._lanes)
 
     def pack(self, sender: int, seq: int, send_time: float) -> bytes:
         """Take messages in priority order while they fit, and return the packet bytes (`sent`: the same, decoded)."""
-        room = self.max_message_bytes
-        taken: list[tuple[bytes, Message, Any]] = []
-        puts = None
-        for lane in self._lanes:
-            if not lane:
-                continue
-            room, items = take_fitting(lane, room)
-            if lane is self._put_lane and len(items) >= RUN_MIN:
-                puts = _put_runs(len(taken), items)
-            taken += items
-            if lane:
-                break  # strict priority: a waiting message is not overtaken by a lower lane
-        # The columns of the items in one pass (a map per column costs more).
-        chosen, messages, _entries = zip(*taken) if taken else _NO_COLUMNS
-        send_time = float(send_time)
-        self.sent = _new_tuple(Packet, (sender, seq, send_time, messages, chosen, puts))
-        return encode_packet(sender, seq, send_time, chosen)
-
-
-def put_columns_in_python(items: list[tuple[bytes, StigPut, Any]]) -> tuple[tuple, tuple, tuple, tuple] | None:
-    """`_speedups.put_columns` in Python: the PUTs' stigmergy ids, keys, timestamps and entries; None if an entry is unknown."""
-    entries = tuple(map(_third, items))
-    if not all(entries):  # an entry is a 4-tuple or None: truth is a cheaper test than == None
-        return None
-    puts = tuple(map(_second, items))
-    return tuple(map(_first, puts)), tuple(map(_second, puts)), tuple(map(_fourth, puts)), entries
-
-
-put_columns = speedups.bind(__name__, "put_columns", put_columns_in_python)
-
-
-def _put_runs(start: int, items: list[tuple[bytes, StigPut, Any]]) -> tuple[PutRun, ...] | None:
-    """The PUTs `items` (taken into a packet at `start`) as runs of one stigmergy each; None if an entry is unknown."""
-    columns = put_columns(items)
-    if columns is None:
-        return None
-    vids, keys, timestamps, entries = columns  # a call with *columns costs twice a plain one
-    return put_runs(start, vids, keys, timestamps, entries)
+        packet, self.sent = pack_packet(self._lanes, self._put_lane, self.max_message_bytes, RUN_MIN, sender, seq, send_time, _PACKET_TYPES)
+        return packet

@@ -1,4 +1,4 @@
-"""The optional C speedups of the receive path (`_speedups.c`, built by `pip install` where a C compiler is: setup.py).
+"""The optional C speedups of the receive path and the out-queue (`_speedups.c`, built by `pip install` where a C compiler is: setup.py).
 
 A runtime module binds each at import with `bind(__name__, name, python)`: the C function
 where the module is built, else its Python path (`python`, or None where the caller has a
