@@ -417,7 +417,7 @@ def step_group(runtimes: Mapping[int, RobotRuntime] | Sequence[RobotRuntime], st
         for i, now, sensed, start, end in zip(stepping, times, sensors, starts, ends):
             runtime = runtimes[i]
             packet, command = runtime.step(now, deliveries[start:end], sensed)
-            results.append(StepResult(i, packet, command, runtime.failure, runtime.take_logs()))
+            results.append(_new_tuple(StepResult, (i, packet, command, runtime.failure, runtime.take_logs())))
     return results
 
 

@@ -49,7 +49,8 @@ class StepLimit:
         if self.seconds is None:
             return self
         if _sharing[0] == threading.get_ident():
-            _take_alarm()
+            if _signal.getsignal(signal.SIGALRM) is not _on_alarm:  # a script replaced it (the usual step: no call)
+                _take_alarm()
             self._mine_at = time.monotonic() + self.seconds
             _current[0] = self
             self._armed = self._shared = True
