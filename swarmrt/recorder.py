@@ -216,8 +216,12 @@ def _csv_lines(rows: list[tuple[float, int | None, str, Any]]) -> Iterator[str]:
     types, without the argument tuple and format parsing of `%`."""
     written, text = None, ""
     for time, robot, name, value in rows:
-        if time is not written:  # a metrics() call's rows share their time object (a lockstep point's robots too): one repr()
-            written, text = time, repr(time)
+        if time is not written:  # a metrics() call's rows share their time object (a lockstep point's robots too)
+            # An equal time of the same type has the same repr() (~10 k instructions), but for 0.0 and -0.0:
+            # the lockstep's swarm rows follow its robots' at an equal time in another object.
+            if not (time == written and type(time) is type(written) and time):
+                text = repr(time)
+            written = time
         yield f"{text},,{name},{value}\r\n" if robot is None else f"{text},{robot},{name},{value}\r\n"
 
 

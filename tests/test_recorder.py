@@ -25,7 +25,9 @@ def csv_writer_bytes(rows: list[tuple]) -> bytes:
     [
         # plain rows, formatted without the csv module; -0.0 after 0.0, a time equal to the one before in another object
         [(0.0, 0, {"neighbors": 3, "speed": 0.1 + 0.2}), (-0.0, None, {"lambda2": 1e-300, "on": True, "state": "idle"}),
-         (0.1, 7, {"neighbors": 2}), (0.1, 7, {"neighbors": 2.0}), (1, None, {"count": 10**20})],
+         (0.1, 7, {"neighbors": 2}), (0.1, 7, {"neighbors": 2.0}), (1.0, 2, {"n": 1}), (1, None, {"count": 10**20})],
+        # equal times in other objects: one repr for both, not for 1.0 then 1
+        [(float("0.3"), 1, {"a": 1}), (float("0.3"), None, {"b": 2.5}), (float("0.3"), 2, {"a": 3})],
         # strings csv.writer quotes: a name and a state
         [(0.0, 0, {"a,b": 1.5}), (0.1, None, {"state": 'say "hi"\nbye'})],
         # values the csv module writes differently from str(): numpy floats
