@@ -56,7 +56,7 @@ def obstacle_outline(obstacle: Rectangle | Circle) -> np.ndarray:
 
 def command_rows(ids: list[int], commands: Mapping[int, Command]) -> list[float]:
     """vx, vy, in the body frame (True or False) of each robot's command, one row after another in `ids`
-    order; zero if none. Flat: numpy converts a list of numbers ~5x faster than one of rows.
+    order; zero if none. Flat: numpy converts a list of numbers several times faster than a list of rows.
 
     `world_velocities` turns them into the world frame: a body-frame velocity is rotated by
     the heading; wheel speeds give their mean forward speed along the heading.
