@@ -118,6 +118,8 @@ class RobotClocks:
     def next_step(self, robot: int, t: float) -> int:
         """The first k whose step time is strictly after `t` (`next_steps` for one robot, in Python floats)."""
         limit = t * self.rate * self.grid + _TOLERANCE
+        if self.grid == 1:  # aligned: next_steps' first k above the limit, without a robot's phase and speed
+            return max(math.floor(limit) + 1, 0)
         k = max(math.floor((limit * float(self.speed[robot]) - int(self.phase_steps[robot])) / self.grid), 0)
         if k > 0 and self._grid_point(robot, k - 1) > limit:
             k -= 1
