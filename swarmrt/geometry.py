@@ -5,6 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 
-def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
-    """`angle` (rad) wrapped to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - angle, 2 * np.pi)
+_TWO_PI = 2 * np.pi
+
+
+def wrap_angle(angle: np.ndarray | float, out: np.ndarray | None = None) -> np.ndarray | float:
+    """`angle` (rad) wrapped to (-pi, pi], into `out` if given (which may be `angle`)."""
+    wrapped = np.subtract(np.pi, angle, out=out)
+    wrapped = np.remainder(wrapped, _TWO_PI, out=out)
+    return np.subtract(np.pi, wrapped, out=out)

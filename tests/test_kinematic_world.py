@@ -147,6 +147,35 @@ def test_sensors_report_pose_only_with_positioning():
     assert make([[1.0, 2.0, 0.5]], positioning=False).sensors(10) == {}
 
 
+def test_sensors_report_the_pose_of_the_latest_advance():
+    # The poses are made Python floats once an advance, for all robots, at the first robot's ask.
+    world = make([[0.1, 0.2, 0.3], [0.4, 0.5, 0.6]])
+    for step in range(3):
+        for robot, row in ((11, 1), (10, 0), (11, 1)):
+            assert world.sensors(robot) == {"pose": tuple(world.poses()[row].tolist())}
+        world.apply({10: Velocity(0.1, 0.02 * step), 11: Wheels(0.1, 0.2)})
+        world.advance(0.1)
+
+
+def test_velocity_step_is_the_general_formula_bit_for_bit():
+    """advance clamps only when a robot is faster than max_speed and picks between the new and the
+    old heading only when one is stopped: whichever runs, the poses are the general formula's."""
+    rng = np.random.default_rng(3)
+    poses = rng.uniform(-1, 1, (5, 3))
+    slow = rng.uniform(-0.3, 0.3, (5, 2))
+    cases = {"slow": slow, "one too fast": np.vstack([slow[:4], [[3.0, -4.0]]]),
+             "one stopped": np.vstack([[[0.0, 0.0]], slow[1:]]), "both": np.vstack([[[0.0, 0.0]], slow[1:4], [[3.0, -4.0]]])}
+    for name, velocity in cases.items():
+        world = make(poses)
+        before = world.poses()
+        run(world, {10 + i: Velocity(vx, vy) for i, (vx, vy) in enumerate(velocity.tolist())}, [0.1])
+        speed = np.hypot(velocity[:, 0], velocity[:, 1])
+        clamped = velocity * np.minimum(1.0, MAX_SPEED / np.maximum(speed, 1e-300))[:, None]
+        heading = np.where(speed > 0, np.arctan2(clamped[:, 1], clamped[:, 0]), before[:, 2])
+        expected = np.column_stack((before[:, :2] + clamped * 0.1, np.pi - np.mod(np.pi - heading, 2 * np.pi)))
+        assert world.poses().tobytes() == expected.tobytes(), name
+
+
 def test_poses_are_a_copy_and_metrics_empty():
     world = make([[1.0, 2.0, 0.5]])
     world.poses()[0, 0] = 99.0

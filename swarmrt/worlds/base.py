@@ -13,6 +13,7 @@ body frame x forward.
 
 from __future__ import annotations
 
+from array import array
 from typing import Mapping, Protocol, Sequence
 
 import numpy as np
@@ -69,15 +70,20 @@ class CommandTable:
     def __init__(self, ids: Sequence[int], positioning: bool) -> None:
         self._index = {robot_id: row for row, robot_id in enumerate(ids)}
         self._positioning = positioning
-        self.drives_wheels = np.ones(len(ids), dtype=bool)
-        self.wheels = np.zeros((len(ids), 2))
-        self.velocity = np.zeros((len(ids), 2))
+        n = len(ids)
+        # The arrays are numpy views of Python arrays: update stores a command's numbers by the Python
+        # array's item assignment, cheaper than numpy's scalar store (10 velocities: 54 -> 45 k instructions).
+        self._drives_wheels = array("b", [1]) * n
+        self._wheels = array("d", [0.0]) * (2 * n)  # row by row: left, right
+        self._velocity = array("d", [0.0]) * (2 * n)  # row by row: vx, vy
+        self.drives_wheels = np.frombuffer(self._drives_wheels, dtype=bool)
+        self.wheels = np.frombuffer(self._wheels).reshape(n, 2)
+        self.velocity = np.frombuffer(self._velocity).reshape(n, 2)
         self.velocity_without_pose = 0
 
     def update(self, commands: Mapping[int, Command], headings: np.ndarray) -> None:
-        # Element by element: assigning a row from a tuple costs more than two scalar stores, and
-        # assigning all rows at once from a list more again. Headings as Python floats, in one call.
-        drives_wheels, wheels, velocity = self.drives_wheels, self.wheels, self.velocity
+        # Headings as Python floats, in one call.
+        drives_wheels, wheels, velocity = self._drives_wheels, self._wheels, self._velocity
         headings = headings.tolist()
         for robot_id, command in commands.items():
             row = self._index.get(robot_id)
@@ -85,13 +91,13 @@ class CommandTable:
                 raise ValueError(f"commands: unknown robot id {robot_id}")
             if isinstance(command, Wheels):
                 drives_wheels[row] = True
-                wheels[row, 0], wheels[row, 1] = command.left, command.right
+                wheels[2 * row], wheels[2 * row + 1] = command.left, command.right
             elif isinstance(command, Velocity) and command.frame == "world" and not self._positioning:
                 drives_wheels[row] = True
-                wheels[row, 0], wheels[row, 1] = STOP.left, STOP.right
+                wheels[2 * row], wheels[2 * row + 1] = STOP.left, STOP.right
                 self.velocity_without_pose += 1
             elif isinstance(command, Velocity):
                 drives_wheels[row] = False
-                velocity[row, 0], velocity[row, 1] = world_velocity(command, headings[row])
+                velocity[2 * row], velocity[2 * row + 1] = world_velocity(command, headings[row])
             else:
                 raise ValueError(f"commands[{robot_id}]: expected Wheels or Velocity, got {type(command).__name__}")

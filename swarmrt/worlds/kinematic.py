@@ -20,6 +20,7 @@ from swarmrt.commands import Command, Sensors
 from swarmrt.worlds.base import CommandTable, checked_layout
 
 _EPS = np.finfo(float).eps  # what np.sinc puts for 0; sin(eps) / eps is exactly 1
+_SPEED_FLOOR = 1e-300  # a velocity's speed below it is taken at it when clamped: no division by 0
 
 
 class KinematicWorld:
@@ -27,7 +28,7 @@ class KinematicWorld:
 
     def __init__(self, ids: list[int], initial_poses: np.ndarray, config: Config, rng: np.random.Generator) -> None:
         """`rng` is part of the world contract; the ideal world draws nothing from it."""
-        self.ids, initial_poses, _ = checked_layout(ids, initial_poses)
+        self.ids, initial_poses, self._row_of = checked_layout(ids, initial_poses)
         self.time = 0.0
         self._max_speed = config.world.max_speed
         self._wheel_distance = config.world.wheel_distance
@@ -38,7 +39,7 @@ class KinematicWorld:
         # Views into _poses (never replaced), kept so advance need not slice it each tick.
         self._xy = self._poses[:, :2]
         self._heading = self._poses[:, 2]
-        self._pose_rows = dict(zip(self.ids, self._poses))  # id -> its row's view
+        self._pose_tuples: list[tuple[float, float, float]] | None = None  # the poses for sensors, made once an advance
         self._commands = CommandTable(self.ids, self._positioning)
 
     def apply(self, commands: Mapping[int, Command]) -> None:
@@ -75,22 +76,28 @@ class KinematicWorld:
         if n_wheels < len(wheels):
             velocity = self._commands.velocity
             speed = np.hypot(velocity[:, 0], velocity[:, 1])
-            velocity = velocity * np.minimum(1.0, self._max_speed / np.maximum(speed, 1e-300))[:, None]
-            velocity_heading = np.where(speed > 0, np.arctan2(velocity[:, 1], velocity[:, 0]), heading)
-            velocity *= dt
+            # Each robot's clamp factor min(1, max_speed / max(speed, floor)) is exactly 1 when no robot
+            # is faster than max_speed (nor the floor): the clamp is computed only when one is (or NaN).
+            if not (self._max_speed >= _SPEED_FLOOR and np.maximum.reduce(speed) <= self._max_speed):
+                velocity = velocity * np.minimum(1.0, self._max_speed / np.maximum(speed, _SPEED_FLOOR))[:, None]
+            velocity_heading = np.arctan2(velocity[:, 1], velocity[:, 0])
+            if not np.minimum.reduce(speed) > 0:  # a robot stopped by a velocity keeps its heading
+                velocity_heading = np.where(speed > 0, velocity_heading, heading)
+            velocity = velocity * dt
 
         if n_wheels == len(wheels):
             self._xy += wheel_step
-            heading[:] = wrap_angle(heading + turn)
+            wrap_angle(heading + turn, out=heading)
         elif not n_wheels:
             self._xy += velocity
-            heading[:] = wrap_angle(velocity_heading)
+            wrap_angle(velocity_heading, out=heading)
         else:
             self._xy += np.where(wheels[:, None], wheel_step, velocity)
-            heading[:] = wrap_angle(np.where(wheels, heading + turn, velocity_heading))
+            wrap_angle(np.where(wheels, heading + turn, velocity_heading), out=heading)
         if self._arena is not None:
             self._xy.clip(0.0, self._arena, out=self._xy)  # the method: np.clip's wrapper costs as much again
         self.time += dt
+        self._pose_tuples = None
 
     def poses(self) -> np.ndarray:
         """(N, 3) copy of x, y, theta, rows in `ids` order."""
@@ -98,12 +105,14 @@ class KinematicWorld:
 
     def sensors(self, robot_id: int) -> Sensors:
         """The robot's own pose when the world has positioning, else nothing."""
-        pose = self._pose_rows.get(robot_id)
-        if pose is None:
+        row = self._row_of.get(robot_id)
+        if row is None:
             raise ValueError(f"robot_id: unknown robot id {robot_id}")
         if not self._positioning:
             return {}
-        return {"pose": tuple(pose.tolist())}  # Python floats in one call
+        if self._pose_tuples is None:  # every robot's, as Python floats in one call: each robot asks once a step
+            self._pose_tuples = list(map(tuple, self._poses.tolist()))
+        return {"pose": self._pose_tuples[row]}
 
     def metrics(self) -> dict[str, float]:
         """Without positioning {"velocity_without_pose": world-frame velocities executed as STOP
