@@ -377,6 +377,41 @@ def test_queue_message_is_the_python_push(queued, with_bytes, max_bytes):
     assert results[0] == results[1]
 
 
+# A script's puts: keys valid and not, values that freeze to themselves or to a copy, removals, the unsendable,
+# and strings whose length makes the PUT oversize for the limit drawn.
+script_puts = st.lists(st.tuples(st.one_of(st.integers(0, 3), st.sampled_from(["a", "é"]), keys),
+                                 st.one_of(st.none(), wire_ints, st.floats(allow_nan=False), st.booleans(), st.text(max_size=30),
+                                           st.lists(st.integers(0, 3), max_size=2), st.just(_UNSENDABLE)),
+                                 st.integers(0, 2), st.floats(allow_nan=False) | st.integers(-3, 3)), max_size=20)
+stored_entries = st.dictionaries(st.integers(0, 3), st.builds(Entry, st.none() | st.just("v"), st.integers(0, 4) | st.just(MAX_TIMESTAMP),
+                                                              st.integers(0, 2), st.just(0.0)), max_size=4)
+
+
+def _outcome(call, *args):
+    """What `call(*args)` returns, or the type and text of what it raises."""
+    try:
+        return call(*args)
+    except (TypeError, ValueError) as error:  # a bad key, an unsendable value, an oversize message
+        return type(error), str(error)
+
+
+@settings(max_examples=400, deadline=None)
+@given(stored_entries, script_puts, st.integers(0, 60))
+def test_put_entry_is_the_python_put(stored, puts, room):
+    """A put checks its key, skips removing what is absent, raises the timestamp (capped), stores the frozen value and
+    queues its PUT replacing what waits under its key, or raises before either: as in Python, error for error."""
+    results = []
+    for put_entry in (compiled.put_entry, stigmergy.put_entry_in_python):
+        box, entries = outbox.Outbox(room + messages.HEADER_RESERVE), dict(stored)
+        query = messages.StigQuery(1, 0, None, 0, 0, 0.0, 0, 1)  # waiting, for the PUT of key 0 to replace
+        outbox.enqueue(box._lanes, box._lane_of, int(Kind.STIG_QUERY), (1, 0), (b"q", query, None))
+        bound = functools.partial(put_entry, *box.put_queue, stigmergy._PUT_TYPES, messages.freeze, stigmergy._check_key, entries, 1)
+        changes = [_outcome(bound, key, value, writer, time) for key, value, writer, time in puts]
+        results.append((changes, [(key, _typed(entry)) for key, entry in entries.items()],
+                        [[(key, _typed(item)) for key, item in lane.items()] for lane in box._lanes], box._lane_of))
+    assert results[0] == results[1]
+
+
 def _typed(value):
     """`value` with the type of each part beside it: equal only if built of the same types (a PutRun, not a tuple)."""
     if isinstance(value, tuple):
@@ -420,6 +455,7 @@ def test_pack_packet_writes_the_long_array_headers():
 
 class _Host:
     id, time = 0, 7.25
+    put_queue = outbox.Outbox(256).put_queue  # the stigmergy binds its put to it; the entry tests never put
 
 
 @settings(max_examples=300, deadline=None)
@@ -622,6 +658,21 @@ def _pack_and_queue_through_c(value: object, key: str) -> None:
         pass
 
 
+def _put_through_c(value: object, key: str) -> None:
+    """put_entry on every path: a new key, a newer value, a removal, one of an absent key, and each refusal."""
+    lanes, entries, refuse = [{} for _ in Kind], {}, functools.partial(outbox.refuse, 80, 40)
+    put = functools.partial(compiled.put_entry, lanes, {}, 40, outbox._pack, refuse, stigmergy._PUT_TYPES, messages.freeze,
+                            stigmergy._check_key, entries, 1)
+    for written, time in ((key, 0.5), (1.5, 1), (None, 2.0), (None, 2.5)):
+        put(key, written, 2, time)
+    for bad_key, written in ((value, 1), (key, value), (key, key * 9)):  # a bad key, an unsendable value, an oversize PUT
+        try:
+            put(bad_key, written, 2, 0.5)
+            raise AssertionError("a put that cannot be sent was queued")
+        except (TypeError, outbox.MessageTooLarge):
+            pass
+
+
 def test_the_c_functions_hold_no_reference_they_do_not_hand_back():
     # A leaked or missing reference count in C shows as a count that moves after results are dropped.
     import sys
@@ -657,6 +708,7 @@ def test_the_c_functions_hold_no_reference_they_do_not_hand_back():
         reader(key), reader("other")
         del reader
         _receive_through_the_c_loop(value, key)
+        _put_through_c(value, key)
         del held, lanes, lane_of, put, made
     assert (sys.getrefcount(value), sys.getrefcount(key)) == before
     lane = compiled.put_lane(raws[0], StigPut, Entry)

@@ -5,13 +5,15 @@ so each test sees exactly which message a rule queues. Gossip rules use a
 `HandDriver`: one hop per step, no loss.
 """
 
+import contextlib
+
 import msgpack
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from swarmrt.runtime import Entry, MessageTooLarge
-from swarmrt.runtime.messages import MAX_TIMESTAMP, Broadcast, StigPut, StigQuery, encode_message
+from swarmrt.runtime import Entry, MessageTooLarge, speedups
+from swarmrt.runtime.messages import MAX_TIMESTAMP, Broadcast, StigPut, StigQuery, UnsendableValue, encode_message
 from runtime_harness import DT, HandDriver, Probe, line, of_kind
 
 VID = 1
@@ -382,6 +384,34 @@ def test_an_oversize_put_raises_at_the_call_and_blocks_nothing(probe):
     assert outcome == [None]
     assert probe.runtime.failure is None
     assert sent.messages == (StigPut(VID, "small", 1, 1, PROBE, 0.0),)
+
+
+def test_a_refused_put_is_refused_alike_on_both_paths_and_changes_nothing(tmp_path):
+    """A bad key, an unsendable value, an oversize value: the same error (type and text) with the C put as in Python,
+    and nothing stored or queued; the puts around them, a removal and a removal of what is absent, as in Python."""
+    puts = [("a", 1), (1.5, 1), ("b", object()), ("c", "x" * 2000), ("a", [2]), ("b", 3), ("b", None), ("b", None), (True, 0)]
+
+    def run(python):
+        with speedups.python_path() if python else contextlib.nullcontext():
+            probe = Probe(tmp_path)
+        outcomes = []
+
+        def put_all(robot):
+            for key, value in puts:
+                try:
+                    robot.stigmergy(VID).put(key, value)
+                    outcomes.append((robot.stigmergy(VID).size(), sorted(robot.stigmergy(VID).entries.items())))
+                except (TypeError, ValueError) as error:
+                    outcomes.append((type(error), str(error)))
+
+        sent = probe.step(action=put_all)
+        return outcomes, sent.messages
+
+    in_c = run(python=False)
+    assert in_c == run(python=True)
+    errors = [outcome[0] for outcome in in_c[0] if isinstance(outcome[0], type)]
+    assert errors == [TypeError, UnsendableValue, MessageTooLarge, TypeError]
+    assert in_c[1] == (StigPut(VID, "a", (2,), 2, PROBE, 0.0), StigPut(VID, "b", None, 2, PROBE, 0.0))
 
 
 def test_a_relayed_put_too_big_for_the_relays_packets_is_dropped_and_counted(tmp_path):

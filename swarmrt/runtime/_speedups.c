@@ -3,8 +3,8 @@
  *
  * At scale a robot's step is dominated by the stigmergy PUTs it hears, most of them copies of
  * entries it already holds (Buzz floods every PUT on), and the relays of the rest, packed again into full packets;
- * at small swarms, by the receive loop's own turns (accept_packets, handle_messages) and the out-queue's (queue_message,
- * pack_packet: the Python around their small steps cost more than the steps). These functions do, per PUT, what
+ * at small swarms, by the receive loop's own turns (accept_packets, handle_messages), the out-queue's (queue_message,
+ * pack_packet) and a script's put (put_entry): the Python around their small steps cost more than the steps. These functions do, per PUT, what
  * the Python code does, at C speed; each accepts and returns exactly what its Python
  * counterpart would (tests/test_speedups.py compares them on generated inputs). Without this
  * module the runtime takes the Python path, with the same results.
@@ -298,7 +298,7 @@ static PyObject *pack_with_kind(PyObject *pack, PyObject *kind, PyObject *messag
     return bytes;
 }
 
-/* outbox._enqueue: queue `item` in `lane` (lanes[lane_number]) under `replaces`, first dropping what waits under
+/* outbox.enqueue: queue `item` in `lane` (lanes[lane_number]) under `replaces`, first dropping what waits under
  * that key in the lane it was last queued in (lane_of[replaces]) if another; 0, or -1 with an exception set. */
 static int enqueue(PyObject *lanes, PyObject *lane_of, PyObject *lane, PyObject *lane_number, PyObject *replaces, PyObject *item)
 {
@@ -485,6 +485,121 @@ static PyObject *queue_message(PyObject *module, PyObject *const *args, Py_ssize
 #define WIRE_VERSION 1
 /* The most bytes a packet's header takes before its messages: array header, version, two int64, a float64, array32 header. */
 #define HEADER_MAX (1 + 1 + 9 + 9 + 9 + 5)
+
+/* The stigmergy's freeze(value) (messages.freeze): `value` itself where it is a scalar that survives the round trip
+ * (None, a bool, a float, an int msgpack carries), as freeze returns them, else freeze's result; NULL with an exception set. */
+static PyObject *frozen(PyObject *freeze, PyObject *value)
+{
+    if (value == Py_None || PyBool_Check(value) || PyFloat_CheckExact(value))
+        return Py_NewRef(value);
+    if (PyLong_CheckExact(value)) {
+        int overflow = 0;
+        (void)PyLong_AsLongLongAndOverflow(value, &overflow); /* cannot fail on an int */
+        if (!overflow)
+            return Py_NewRef(value);
+    }
+    return PyObject_CallOneArg(freeze, value);
+}
+
+/* A put's timestamp after `stored` (its entry's timestamp): min(stored + 1, MAX_TIMESTAMP), MAX_TIMESTAMP being
+ * LLONG_MAX; NULL with an exception set. */
+static PyObject *next_timestamp(PyObject *stored)
+{
+    int overflow = 0;
+    long long stamp = PyLong_CheckExact(stored) ? PyLong_AsLongLongAndOverflow(stored, &overflow) : -1;
+    if (PyLong_CheckExact(stored) && !overflow && stamp >= 0)
+        return PyLong_FromLongLong(stamp == LLONG_MAX ? LLONG_MAX : stamp + 1);
+    /* Not a timestamp a robot stores: Python's arithmetic, as min(stored + 1, MAX_TIMESTAMP) would do it. */
+    PyObject *one = PyLong_FromLong(1), *cap = PyLong_FromLongLong(LLONG_MAX);
+    PyObject *next = one == NULL || cap == NULL ? NULL : PyNumber_Add(stored, one);
+    int capped = next == NULL ? -1 : PyObject_RichCompareBool(cap, next, Py_LT);
+    Py_XDECREF(one);
+    if (capped != 0)
+        Py_CLEAR(next);
+    if (capped == 1)
+        next = Py_NewRef(cap);
+    Py_XDECREF(cap);
+    return next;
+}
+
+PyDoc_STRVAR(put_entry_doc,
+"put_entry(lanes, lane_of, max_bytes, pack, refuse, types, freeze, check_key, entries, vid, key, value, writer, time) -> int\n\n"
+"stigmergy.put_entry_in_python: VirtualStigmergy.put of stigmergy `vid` (its `entries`) by robot `writer` at `time`,\n"
+"its PUT queued on an out-queue's lanes; returns the change in the count of present keys. `refuse(message, size)`\n"
+"raises an oversize PUT's error, `check_key(key)` a bad key's; `types` is (Entry, StigPut).");
+
+static PyObject *put_entry(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 14 || !PyList_CheckExact(args[0]) || PyList_GET_SIZE(args[0]) <= KIND_STIG_PUT
+        || !PyDict_CheckExact(PyList_GET_ITEM(args[0], KIND_STIG_PUT)) || !PyDict_CheckExact(args[1]) || !PyLong_CheckExact(args[2])
+        || !PyTuple_CheckExact(args[5]) || PyTuple_GET_SIZE(args[5]) != 2 || !PyType_Check(PyTuple_GET_ITEM(args[5], 0))
+        || !PyType_Check(PyTuple_GET_ITEM(args[5], 1)) || !PyDict_CheckExact(args[8])) {
+        PyErr_SetString(PyExc_TypeError, "put_entry(lanes: list (a dict at the PUT lane), lane_of: dict, max_bytes: int, pack, refuse, "
+                                         "types: (type, type), freeze, check_key, entries: dict, vid, key, value, writer, time)");
+        return NULL;
+    }
+    PyObject *lanes = args[0], *pack = args[3], *refuse = args[4], *freeze = args[6], *check_key = args[7], *entries = args[8];
+    PyObject *vid = args[9], *key = args[10], *value = args[11], *writer = args[12], *time = args[13];
+    PyTypeObject *entry_type = (PyTypeObject *)PyTuple_GET_ITEM(args[5], 0), *put_type = (PyTypeObject *)PyTuple_GET_ITEM(args[5], 1);
+    Py_ssize_t max_bytes = PyLong_AsSsize_t(args[2]);
+    if (max_bytes == -1 && PyErr_Occurred())
+        return NULL;
+    if (!PyLong_CheckExact(key) && !PyUnicode_CheckExact(key)) { /* the stigmergy's check raises its own error */
+        PyObject *checked = PyObject_CallOneArg(check_key, key);
+        if (checked == NULL)
+            return NULL;
+        Py_DECREF(checked);
+    }
+    /* A reference of its own: freeze and pack may run Python code. */
+    PyObject *current = Py_XNewRef(PyDict_GetItemWithError(entries, key));
+    if (current == NULL && PyErr_Occurred())
+        return NULL;
+    if (current != NULL && (!PyTuple_Check(current) || PyTuple_GET_SIZE(current) < 2)) {
+        PyErr_SetString(PyExc_TypeError, "put_entry: a stored entry is a tuple (value, timestamp, ...)");
+        Py_DECREF(current);
+        return NULL;
+    }
+    int was_present = current != NULL && PyTuple_GET_ITEM(current, 0) != Py_None;
+    if (value == Py_None && !was_present) {
+        Py_XDECREF(current);
+        return PyLong_FromLong(0);
+    }
+    PyObject *timestamp = current == NULL ? PyLong_FromLong(1) : next_timestamp(PyTuple_GET_ITEM(current, 1));
+    Py_XDECREF(current);
+    PyObject *frozen_value = timestamp == NULL ? NULL : frozen(freeze, value);
+    if (frozen_value == NULL) {
+        Py_XDECREF(timestamp);
+        return NULL;
+    }
+    int is_present = frozen_value != Py_None;
+    PyObject *entry = instance_taking(entry_type, 4, (PyObject *[]){Py_NewRef(frozen_value), Py_NewRef(timestamp), Py_NewRef(writer),
+                                                                    Py_NewRef(time)});
+    PyObject *message = instance_taking(put_type, 6, (PyObject *[]){Py_NewRef(vid), Py_NewRef(key), frozen_value, timestamp,
+                                                                    Py_NewRef(writer), Py_NewRef(time)});
+    PyObject *lane_number = PyLong_FromLong(KIND_STIG_PUT);
+    PyObject *encoded = entry == NULL || message == NULL || lane_number == NULL ? NULL : pack_with_kind(pack, lane_number, message);
+    Py_ssize_t size = encoded == NULL ? -1 : PyObject_Length(encoded);
+    int ok = size >= 0;
+    if (ok && size > max_bytes) {
+        PyObject *refused = PyObject_CallFunction(refuse, "On", message, size);
+        if (refused != NULL) {
+            Py_DECREF(refused);
+            PyErr_SetString(PyExc_SystemError, "put_entry: refuse returned instead of raising");
+        }
+        ok = 0;
+    }
+    PyObject *replaces = ok ? PyTuple_Pack(2, vid, key) : NULL;
+    PyObject *item = replaces == NULL ? NULL : tuple_taking(3, (PyObject *[]){Py_NewRef(encoded), Py_NewRef(message), Py_NewRef(entry)});
+    ok = item != NULL && enqueue(lanes, args[1], PyList_GET_ITEM(lanes, KIND_STIG_PUT), lane_number, replaces, item) == 0
+         && PyDict_SetItem(entries, key, entry) == 0;
+    Py_XDECREF(item);
+    Py_XDECREF(replaces);
+    Py_XDECREF(encoded);
+    Py_XDECREF(lane_number);
+    Py_XDECREF(message);
+    Py_XDECREF(entry);
+    return ok ? PyLong_FromLong(is_present - was_present) : NULL;
+}
 
 /* Write the `width` low bytes of `value` at `out`, big-endian (msgpack's order). */
 static void put_big_endian(unsigned char *out, unsigned long long value, int width)
@@ -1322,6 +1437,7 @@ static PyMethodDef methods[] = {
     {"queue_relays", (PyCFunction)(void (*)(void))queue_relays, METH_FASTCALL, queue_relays_doc},
     {"queue_message", (PyCFunction)(void (*)(void))queue_message, METH_FASTCALL, queue_message_doc},
     {"pack_packet", (PyCFunction)(void (*)(void))pack_packet, METH_FASTCALL, pack_packet_doc},
+    {"put_entry", (PyCFunction)(void (*)(void))put_entry, METH_FASTCALL, put_entry_doc},
     {"message_bytes", (PyCFunction)message_bytes, METH_O, message_bytes_doc},
     {"accept_packets", (PyCFunction)(void (*)(void))accept_packets, METH_FASTCALL, accept_packets_doc},
     {"handle_messages", (PyCFunction)(void (*)(void))handle_messages, METH_FASTCALL, handle_messages_doc},

@@ -27,10 +27,18 @@ class Host(Protocol):
     step_count: int  # the step being run, from 0
     swarms: SwarmMembership
     stats: Counter[str]  # this robot's counters: a service counts what it drops there
+    # The out-queue a stigmergy's put queues its PUT on in one call (stigmergy.put_entry): its lanes, lane_of,
+    # message limit, packer, and refuse(message, size), which raises an oversize message's MessageTooLarge.
+    put_queue: tuple[list[dict], dict, int, Any, Any]
 
     def send(self, message: Message, replaces: Any = None, best_effort: bool = False, encoded: bytes | None = None,
              entry: Any = None) -> None:
         """Queue `message` for the next packet (`RobotRuntime.send`)."""
+        ...
+
+    def push(self, message: Message, replaces: Any = None, encoded: bytes | None = None, entry: Any = None) -> int:
+        """Queue `message` a script's call made (`Outbox.push`): `send` without its best effort, one call fewer on
+        the calls a script makes every step. Returns its size; raises outbox.MessageTooLarge or messages.UnsendableValue."""
         ...
 
     def relay(self, vid: int, keys: tuple, indices: list[int], start: int, messages: tuple[Message, ...],

@@ -84,7 +84,7 @@ class Neighbors(NeighborSet):
         """Send (topic, value) to every robot in range; raises if it can never fit in a packet."""
         if not isinstance(topic, str):
             raise TypeError(f"broadcast topic must be a str, got {type(topic).__name__}")
-        self._host.send(_new_tuple(Broadcast, (str(topic), freeze(value))))  # queued as every receiver will decode it
+        self._host.push(_new_tuple(Broadcast, (str(topic), freeze(value))))  # queued as every receiver will decode it
 
     def listen(self, topic: str, function: Callable[[str, Any, int], None]) -> None:
         """Call function(topic, value, sender_id) for each broadcast on `topic` received from now on."""

@@ -19,7 +19,7 @@ import functools
 import itertools
 from collections.abc import Hashable, Iterator, Sequence
 from operator import itemgetter
-from typing import Any
+from typing import Any, NoReturn
 
 from swarmrt.runtime import speedups
 from swarmrt.runtime.messages import HEADER_RESERVE, KIND_OF, Kind, Message, Packet, PutRun, StigPut, encode_packet, packer, put_runs
@@ -37,7 +37,7 @@ _NO_COLUMNS = ((), (), ())  # an empty packet's bytes, messages and entries
 _PACKET_TYPES = (Packet, PutRun)  # what pack_packet builds: the packet as decoded, and its runs of PUTs
 
 
-def _enqueue(lanes: list[dict], lane_of: dict, lane: int, replaces: Hashable, item: tuple[bytes, Message, Any]) -> None:
+def enqueue(lanes: list[dict], lane_of: dict, lane: int, replaces: Hashable, item: tuple[bytes, Message, Any]) -> None:
     """Queue `item` in lane `lane` under key `replaces`, dropping what waits under that key in any lane."""
     # The lane a key was last queued in; `pack` leaves it behind (it may name a lane the key
     # has since left), so the entry there is dropped only if still waiting.
@@ -63,7 +63,7 @@ def queue_relays_in_python(lanes: list[dict], lane_of: dict, lane: int, max_byte
         if len(data) > max_bytes:
             dropped += 1
             continue
-        _enqueue(lanes, lane_of, lane, (vid, keys[i]), (data, message, entries[i]))
+        enqueue(lanes, lane_of, lane, (vid, keys[i]), (data, message, entries[i]))
     return dropped
 
 
@@ -84,7 +84,7 @@ def queue_message_in_python(lanes: list[dict], lane_of: dict, kinds: dict[type, 
     if replaces is None:
         lanes[lane][next(serial)] = (encoded, message, entry)
     else:
-        _enqueue(lanes, lane_of, lane, replaces, (encoded, message, entry))
+        enqueue(lanes, lane_of, lane, replaces, (encoded, message, entry))
     return size
 
 
@@ -145,6 +145,14 @@ class MessageTooLarge(ValueError):
     """One message is larger than a whole packet may carry."""
 
 
+def refuse(packet_bytes: int, max_bytes: int, message: Message, size: int) -> NoReturn:
+    """Raise the MessageTooLarge of `message`, `size` bytes encoded, over the `max_bytes` limit of a `packet_bytes` packet."""
+    raise MessageTooLarge(
+        f"{type(message).__name__} of {size} bytes exceeds the "
+        f"{max_bytes}-byte message limit of a {packet_bytes}-byte packet (link.packet_bytes)"
+    )
+
+
 class Outbox:
     def __init__(self, packet_bytes: int) -> None:
         self.packet_bytes = packet_bytes
@@ -163,6 +171,11 @@ class Outbox:
         # best effort). Bound to this outbox's lanes once: every received run calls it, with no Python
         # frame in between where the speedups are built.
         self.relay = functools.partial(queue_relays, self._lanes, self._lane_of, _PUT_LANE, self.max_message_bytes, _pack)
+        # What a stigmergy's put queues its PUT on (stigmergy.put_entry): the lanes, lane_of, the message limit, the
+        # packer and the MessageTooLarge of an oversize message.
+        # (A partial, not a bound method: the outbox holds it, and holding itself it would wait for the cycle collector.)
+        self._refuse = functools.partial(refuse, packet_bytes, self.max_message_bytes)
+        self.put_queue = (self._lanes, self._lane_of, self.max_message_bytes, _pack, self._refuse)
 
     def push(self, message: Message, replaces: Hashable | None = None, encoded: bytes | None = None, entry: Any = None) -> int:
         """Queue `message`; with `replaces`, drop any waiting message queued under the same key.
@@ -174,10 +187,7 @@ class Outbox:
         """
         size = queue_message(self._lanes, self._lane_of, _LANE_OF, self._serial, self.max_message_bytes, _pack, message, replaces, encoded, entry)
         if size > self.max_message_bytes:
-            raise MessageTooLarge(
-                f"{type(message).__name__} of {size} bytes exceeds the "
-                f"{self.max_message_bytes}-byte message limit of a {self.packet_bytes}-byte packet (link.packet_bytes)"
-            )
+            self._refuse(message, size)
         return size
 
     def __len__(self) -> int:

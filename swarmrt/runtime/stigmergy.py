@@ -15,14 +15,18 @@ deliberate fixes:
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
-from typing import Any, Callable, Iterator, NamedTuple
+from typing import Any, Callable, Iterator, NamedTuple, NoReturn
 
 from swarmrt.runtime import speedups
 from swarmrt.runtime.host import Host, check_callable
-from swarmrt.runtime.messages import MAX_TIMESTAMP, Entry, Message, PutRun, StigPut, StigQuery, freeze
+from swarmrt.runtime.messages import MAX_TIMESTAMP, Entry, Kind, Message, PutRun, StigPut, StigQuery, freeze
+from swarmrt.runtime.outbox import enqueue
 
 _new_tuple = tuple.__new__  # a named tuple from a tuple of exactly its fields
+_PUT_LANE = int(Kind.STIG_PUT)  # a PUT's kind, first in its bytes, and its lane
+_PUT_TYPES = (Entry, StigPut)  # what put_entry builds: the entry stored, and the PUT queued
 
 # Forwarded-query ids are forgotten after this many steps; a query's sweep of
 # the swarm takes one step per hop, so this bounds swarms to 200 hops across.
@@ -59,6 +63,37 @@ def store_newer_in_python(stored: dict, keys: tuple, timestamps: tuple, entries:
 
 
 store_newer = speedups.bind(__name__, "store_newer", store_newer_in_python)
+
+
+def put_entry_in_python(lanes: list[dict], lane_of: dict, max_bytes: int, pack: Any, refuse: Callable[[Message, int], NoReturn],
+                        types: tuple[type, type], freeze: Callable[[Any], Any], check_key: Callable[[Any], None],
+                        entries: dict, vid: int, key: Any, value: Any, writer: int, time: float) -> int:
+    """`_speedups.put_entry` in Python: `VirtualStigmergy.put` of stigmergy `vid`, whose entries are `entries`, by
+    robot `writer` at `time`, queued on an out-queue (`Host.put_queue`: its lanes, lane_of, message limit, packer and
+    `refuse`, which raises an oversize message's MessageTooLarge); returns the change in the count of present keys.
+
+    `check_key` raises a bad key's error, `freeze` makes the value as received; the entry is a types[0] (Entry),
+    the PUT a types[1] (StigPut). Nothing is queued or stored if it raises.
+    """
+    check_key(key)
+    current = entries.get(key)
+    if value is None and (current is None or current[0] is None):
+        return 0
+    # Capped so no robot ever sends a timestamp its peers would refuse; at the cap, writes tie and
+    # the conflict rule decides (only a hostile PUT can bring a key there).
+    timestamp = 1 if current is None else min(current[1] + 1, MAX_TIMESTAMP)
+    entry_type, put_type = types
+    entry = _new_tuple(entry_type, (freeze(value), timestamp, writer, time))
+    message = _new_tuple(put_type, (vid, key) + entry)
+    encoded = pack((_PUT_LANE,) + message)
+    if len(encoded) > max_bytes:
+        refuse(message, len(encoded))
+    enqueue(lanes, lane_of, _PUT_LANE, (vid, key), (encoded, message, entry))
+    entries[key] = entry
+    return (entry[0] is not None) - (current is not None and current[0] is not None)
+
+
+put_entry = speedups.bind(__name__, "put_entry", put_entry_in_python)
 EntryReader = speedups.bind(__name__, "EntryReader", None)  # `entry` at C speed, or None: the method
 
 
@@ -108,6 +143,8 @@ class VirtualStigmergy:
         self._on_conflict: ConflictRule = default_conflict_winner
         self._on_conflict_lost: Callable[[int | str, Entry], None] | None = None
         self._forwarded_queries: dict[tuple[int, int], int] = {}
+        # put's every step in one call (put_entry), bound to this stigmergy and its host's out-queue
+        self._put_entry = functools.partial(put_entry, *host.put_queue, _PUT_TYPES, freeze, _check_key, self.entries, vid)
         if EntryReader is not None:  # scripts read entries in loops (every key, every step): the method, in C
             self.entry = EntryReader(self.entries, host, EntryInfo)
 
@@ -119,16 +156,7 @@ class VirtualStigmergy:
         The stored value is the immutable copy every other robot receives, so
         changing the caller's object afterwards changes nothing anywhere.
         """
-        _check_key(key)
-        current = self.entries.get(key)
-        if value is None and (current is None or current.value is None):
-            return
-        # Capped so no robot ever sends a timestamp its peers would refuse; at the cap, writes tie and
-        # the conflict rule decides (only a hostile PUT can bring a key there).
-        timestamp = 1 if current is None else min(current.timestamp + 1, MAX_TIMESTAMP)
-        entry = _new_tuple(Entry, (freeze(value), timestamp, self._host.id, self._host.time))
-        self._send_put(key, entry)
-        self._store(key, entry, current)
+        self.present += self._put_entry(key, value, self._host.id, self._host.time)
 
     def get(self, key: int | str) -> Any:
         """The local value (None if unknown); also queries the neighbors so a stale copy gets refreshed."""
