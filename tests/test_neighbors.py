@@ -142,6 +142,33 @@ def test_a_broadcast_that_can_never_be_sent_raises_at_the_call(probe):
     assert [m.value for m in sent.messages] == ["fine"]
 
 
+def test_a_broadcast_is_sent_or_refused_alike_on_both_paths(tmp_path):
+    """The C push_broadcast raises what the Python path raises (type and text), queues nothing then, and sends the
+    rest as Python does (a list frozen to a tuple, a str subclass sent as a str)."""
+    class Topic(str):
+        pass
+
+    def run(python):
+        with speedups.python_path() if python else contextlib.nullcontext():
+            probe = Probe(tmp_path, robot_id=0)
+        outcomes = []
+
+        def try_all(robot):
+            for topic, value in [("t", "x" * 2000), ("t", object()), (7, 1), ("t", [1, 2]), (Topic("u"), 2.5), ("t", None)]:
+                try:
+                    outcomes.append(robot.neighbors.broadcast(topic, value))
+                except (TypeError, ValueError) as error:
+                    outcomes.append((type(error), str(error)))
+
+        probe.step(action=try_all)
+        return outcomes, [(type(m.topic), type(m.value), m) for m in probe.runtime.sent.messages]  # as queued, not as decoded
+
+    in_c = run(python=False)
+    assert in_c == run(python=True)
+    assert [outcome[0] for outcome in in_c[0][:3]] == [MessageTooLarge, UnsendableValue, TypeError]
+    assert in_c[1] == [(str, tuple, Broadcast("t", (1, 2))), (str, float, Broadcast("u", 2.5)), (str, type(None), Broadcast("t", None))]
+
+
 def test_the_runtime_is_the_host_its_services_are_written_against(probe):
     # Neighbours, stigmergy and swarms know the runtime only as a Host (swarmrt/runtime/host.py):
     # a member renamed on one side and not the other fails here, not in a robot's step.

@@ -379,9 +379,9 @@ def test_queue_message_is_the_python_push(queued, with_bytes, max_bytes):
 
 # A script's puts: keys valid and not, values that freeze to themselves or to a copy, removals, the unsendable,
 # and strings whose length makes the PUT oversize for the limit drawn.
-script_puts = st.lists(st.tuples(st.one_of(st.integers(0, 3), st.sampled_from(["a", "é"]), keys),
-                                 st.one_of(st.none(), wire_ints, st.floats(allow_nan=False), st.booleans(), st.text(max_size=30),
-                                           st.lists(st.integers(0, 3), max_size=2), st.just(_UNSENDABLE)),
+script_values = st.one_of(st.none(), wire_ints, st.floats(allow_nan=False), st.booleans(), st.text(max_size=30),
+                          st.lists(st.integers(0, 3), max_size=2), st.just(_UNSENDABLE))
+script_puts = st.lists(st.tuples(st.one_of(st.integers(0, 3), st.sampled_from(["a", "é"]), keys), script_values,
                                  st.integers(0, 2), st.floats(allow_nan=False) | st.integers(-3, 3)), max_size=20)
 stored_entries = st.dictionaries(st.integers(0, 3), st.builds(Entry, st.none() | st.just("v"), st.integers(0, 4) | st.just(MAX_TIMESTAMP),
                                                               st.integers(0, 2), st.just(0.0)), max_size=4)
@@ -409,6 +409,22 @@ def test_put_entry_is_the_python_put(stored, puts, room):
         changes = [_outcome(bound, key, value, writer, time) for key, value, writer, time in puts]
         results.append((changes, [(key, _typed(entry)) for key, entry in entries.items()],
                         [[(key, _typed(item)) for key, item in lane.items()] for lane in box._lanes], box._lane_of))
+    assert results[0] == results[1]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.text(max_size=20), script_values), max_size=12),
+       st.integers(0, 40))
+def test_push_broadcast_is_the_python_broadcast(broadcasts, room):
+    """A broadcast's value is frozen and the Broadcast queued under a new serial key, or refused (oversize, unsendable)
+    with the same error, nothing queued: as in Python."""
+    results = []
+    for push_broadcast in (compiled.push_broadcast, outbox.push_broadcast_in_python):
+        box = outbox.Outbox(room + messages.HEADER_RESERVE)
+        bound = functools.partial(push_broadcast, box._lanes, box._lane_of, outbox._LANE_OF, box._serial, box.max_message_bytes,
+                                  outbox._pack, box._refuse, messages.freeze, messages.Broadcast)
+        sizes = [_outcome(bound, topic, value) for topic, value in broadcasts]
+        results.append((sizes, [[(key, _typed(item)) for key, item in lane.items()] for lane in box._lanes], next(box._serial)))
     assert results[0] == results[1]
 
 
@@ -659,7 +675,7 @@ def _pack_and_queue_through_c(value: object, key: str) -> None:
 
 
 def _put_through_c(value: object, key: str) -> None:
-    """put_entry on every path: a new key, a newer value, a removal, one of an absent key, and each refusal."""
+    """put_entry on every path (a new key, a newer value, a removal, one of an absent key, each refusal); push_broadcast's."""
     lanes, entries, refuse = [{} for _ in Kind], {}, functools.partial(outbox.refuse, 80, 40)
     put = functools.partial(compiled.put_entry, lanes, {}, 40, outbox._pack, refuse, stigmergy._PUT_TYPES, messages.freeze,
                             stigmergy._check_key, entries, 1)
@@ -669,6 +685,13 @@ def _put_through_c(value: object, key: str) -> None:
         try:
             put(bad_key, written, 2, 0.5)
             raise AssertionError("a put that cannot be sent was queued")
+        except (TypeError, outbox.MessageTooLarge):
+            pass
+    broadcast = functools.partial(compiled.push_broadcast, lanes, {}, outbox._LANE_OF, itertools.count(), 40, outbox._pack, refuse,
+                                  messages.freeze, messages.Broadcast)
+    for written in (key, [key], value, key * 9):  # frozen as it is, frozen by a copy, unsendable, oversize
+        try:
+            broadcast(key, written)
         except (TypeError, outbox.MessageTooLarge):
             pass
 

@@ -601,6 +601,40 @@ static PyObject *put_entry(PyObject *module, PyObject *const *args, Py_ssize_t n
     return ok ? PyLong_FromLong(is_present - was_present) : NULL;
 }
 
+PyDoc_STRVAR(push_broadcast_doc,
+"push_broadcast(lanes, lane_of, kinds, serial, max_bytes, pack, refuse, freeze, broadcast_type, topic, value) -> size\n\n"
+"outbox.push_broadcast_in_python: Neighbors.broadcast's Outbox.push of broadcast_type(topic, freeze(value)), queued\n"
+"by queue_message; `refuse(message, size)` raises an oversize one's error. Returns the size.");
+
+static PyObject *push_broadcast(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 11 || !PyLong_CheckExact(args[4]) || !PyType_Check(args[8])) {
+        PyErr_SetString(PyExc_TypeError, "push_broadcast(lanes, lane_of, kinds, serial, max_bytes: int, pack, refuse, freeze, "
+                                         "broadcast_type: type, topic, value)");
+        return NULL;
+    }
+    Py_ssize_t max_bytes = PyLong_AsSsize_t(args[4]);
+    if (max_bytes == -1 && PyErr_Occurred())
+        return NULL;
+    PyObject *value = frozen(args[7], args[10]);
+    PyObject *message = value == NULL ? NULL : instance_taking((PyTypeObject *)args[8], 2, (PyObject *[]){Py_NewRef(args[9]), value});
+    if (message == NULL)
+        return NULL;
+    PyObject *queue_args[10] = {args[0], args[1], args[2], args[3], args[4], args[5], message, Py_None, Py_None, Py_None};
+    PyObject *size = queue_message(module, queue_args, 10);
+    Py_ssize_t bytes = size == NULL ? -1 : PyLong_AsSsize_t(size);
+    if (bytes > max_bytes) {
+        Py_CLEAR(size);
+        PyObject *refused = PyObject_CallFunction(args[6], "On", message, bytes);
+        if (refused != NULL) {
+            Py_DECREF(refused);
+            PyErr_SetString(PyExc_SystemError, "push_broadcast: refuse returned instead of raising");
+        }
+    }
+    Py_DECREF(message);
+    return size;
+}
+
 /* Write the `width` low bytes of `value` at `out`, big-endian (msgpack's order). */
 static void put_big_endian(unsigned char *out, unsigned long long value, int width)
 {
@@ -1438,6 +1472,7 @@ static PyMethodDef methods[] = {
     {"queue_message", (PyCFunction)(void (*)(void))queue_message, METH_FASTCALL, queue_message_doc},
     {"pack_packet", (PyCFunction)(void (*)(void))pack_packet, METH_FASTCALL, pack_packet_doc},
     {"put_entry", (PyCFunction)(void (*)(void))put_entry, METH_FASTCALL, put_entry_doc},
+    {"push_broadcast", (PyCFunction)(void (*)(void))push_broadcast, METH_FASTCALL, push_broadcast_doc},
     {"message_bytes", (PyCFunction)message_bytes, METH_O, message_bytes_doc},
     {"accept_packets", (PyCFunction)(void (*)(void))accept_packets, METH_FASTCALL, accept_packets_doc},
     {"handle_messages", (PyCFunction)(void (*)(void))handle_messages, METH_FASTCALL, handle_messages_doc},

@@ -36,9 +36,9 @@ class Host(Protocol):
         """Queue `message` for the next packet (`RobotRuntime.send`)."""
         ...
 
-    def push(self, message: Message, replaces: Any = None, encoded: bytes | None = None, entry: Any = None) -> int:
-        """Queue `message` a script's call made (`Outbox.push`): `send` without its best effort, one call fewer on
-        the calls a script makes every step. Returns its size; raises outbox.MessageTooLarge or messages.UnsendableValue."""
+    def push_broadcast(self, topic: str, value: Any) -> int:
+        """Queue a script's broadcast of `value` (frozen here) on `topic` (`Outbox.push_broadcast`): `send` in one call,
+        never best effort. Returns its size; raises outbox.MessageTooLarge or messages.UnsendableValue."""
         ...
 
     def relay(self, vid: int, keys: tuple, indices: list[int], start: int, messages: tuple[Message, ...],

@@ -5,9 +5,6 @@ from __future__ import annotations
 from typing import Any, Callable, Iterator, NamedTuple
 
 from swarmrt.runtime.host import Host, check_callable
-from swarmrt.runtime.messages import Broadcast, freeze
-
-_new_tuple = tuple.__new__  # a named tuple from a tuple of exactly its fields
 
 
 class Neighbor(NamedTuple):
@@ -84,7 +81,7 @@ class Neighbors(NeighborSet):
         """Send (topic, value) to every robot in range; raises if it can never fit in a packet."""
         if not isinstance(topic, str):
             raise TypeError(f"broadcast topic must be a str, got {type(topic).__name__}")
-        self._host.push(_new_tuple(Broadcast, (str(topic), freeze(value))))  # queued as every receiver will decode it
+        self._host.push_broadcast(str(topic), value)  # queued as every receiver will decode it (its value frozen)
 
     def listen(self, topic: str, function: Callable[[str, Any, int], None]) -> None:
         """Call function(topic, value, sender_id) for each broadcast on `topic` received from now on."""

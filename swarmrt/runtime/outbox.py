@@ -22,7 +22,8 @@ from operator import itemgetter
 from typing import Any, NoReturn
 
 from swarmrt.runtime import speedups
-from swarmrt.runtime.messages import HEADER_RESERVE, KIND_OF, Kind, Message, Packet, PutRun, StigPut, encode_packet, packer, put_runs
+from swarmrt.runtime.messages import (HEADER_RESERVE, KIND_OF, Broadcast, Kind, Message, Packet, PutRun, StigPut, encode_packet, freeze,
+                                      packer, put_runs)
 
 
 _LANE_OF = {kind: int(lane) for kind, lane in KIND_OF.items()}  # plain ints index the lanes fastest
@@ -153,6 +154,20 @@ def refuse(packet_bytes: int, max_bytes: int, message: Message, size: int) -> No
     )
 
 
+def push_broadcast_in_python(lanes: list[dict], lane_of: dict, kinds: dict[type, int], serial: Iterator[int], max_bytes: int, pack: Any,
+                             refuse: Any, freeze: Any, broadcast_type: type, topic: str, value: Any) -> int:
+    """`_speedups.push_broadcast` in Python: `Outbox.push` of broadcast_type(topic, freeze(value)), on an outbox's
+    queue_message arguments; `refuse(message, size)` raises an oversize message's MessageTooLarge. Returns the size."""
+    message = _new_tuple(broadcast_type, (topic, freeze(value)))
+    size = queue_message(lanes, lane_of, kinds, serial, max_bytes, pack, message, None, None, None)
+    if size > max_bytes:
+        refuse(message, size)
+    return size
+
+
+push_broadcast = speedups.bind(__name__, "push_broadcast", push_broadcast_in_python)
+
+
 class Outbox:
     def __init__(self, packet_bytes: int) -> None:
         self.packet_bytes = packet_bytes
@@ -176,6 +191,9 @@ class Outbox:
         # (A partial, not a bound method: the outbox holds it, and holding itself it would wait for the cycle collector.)
         self._refuse = functools.partial(refuse, packet_bytes, self.max_message_bytes)
         self.put_queue = (self._lanes, self._lane_of, self.max_message_bytes, _pack, self._refuse)
+        # push_broadcast(topic, value) -> size: a script's broadcast, its value frozen, pushed in one call
+        self.push_broadcast = functools.partial(push_broadcast, self._lanes, self._lane_of, _LANE_OF, self._serial, self.max_message_bytes,
+                                                _pack, self._refuse, freeze, Broadcast)
 
     def push(self, message: Message, replaces: Hashable | None = None, encoded: bytes | None = None, entry: Any = None) -> int:
         """Queue `message`; with `replaces`, drop any waiting message queued under the same key.

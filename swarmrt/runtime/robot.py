@@ -81,7 +81,7 @@ class RobotRuntime:
         self.stigmergies: dict[int, VirtualStigmergy] = {}
         self.outbox = Outbox(self.packet_bytes)
         self.relay = self.outbox.relay  # the Host's relay: the stigmergies queue their stored runs' relays straight into it
-        self.push = self.outbox.push  # the Host's push: a script's call queues its message straight into the out-queue
+        self.push_broadcast = self.outbox.push_broadcast  # the Host's push_broadcast: a script's broadcast queued in one call
         self.put_queue = self.outbox.put_queue  # the Host's put_queue: a stigmergy's put queues its PUT on it in C
         self.command: Command = STOP
         self.logs: list[tuple[str, Any]] = []

@@ -42,7 +42,7 @@ def bindings() -> list[tuple[ModuleType, str, Any]]:
 @contextmanager
 def python_path() -> Iterator[None]:
     """Within it the runtime takes its Python path even where the speedups are built (to compare the two);
-    stigmergies made within it read entries and put in Python too."""
+    stigmergies and out-queues made within it read entries, put, broadcast and relay in Python too (they bind those once)."""
     bound = bindings()
     saved = [getattr(module, name) for module, name, _ in bound]
     for module, name, python in bound:
