@@ -250,10 +250,10 @@ def test_jitter_is_what_generator_uniform_draws_after_the_loss_draw():
 
 def test_without_noise_the_noise_is_drawn_and_adds_nothing():
     # Bit for bit what adding zero times the noise gives, -0.0 bearings included (a sender straight
-    # ahead at y = -0.0), and the stream goes on as with noise.
+    # ahead at y = -0.0), and the stream goes on as with noise (here for the jitter's draws).
     poses = np.array([[0.0, 0.0, 0.0], [1.0, -0.0, 0.0], [0.3, 0.4, 2.0], [0.0, 0.0, -3.0]])
     senders, receivers = np.array([1, 2, 3, 0, 1]), np.array([0, 0, 0, 3, 2])
-    quiet = make_link(4, seed=6)
+    quiet = make_link(4, seed=6, jitter=0.01)
     measured_range, measured_bearing = quiet.measure(senders, receivers, poses)
     rng = np.random.default_rng(6)
     noise = rng.standard_normal(10)
@@ -264,3 +264,52 @@ def test_without_noise_the_noise_is_drawn_and_adds_nothing():
     assert measured_range.tobytes() == np.maximum(distance + 0.0 * noise[:5], 0.0).tobytes()
     assert measured_bearing.tobytes() == wrap_angle(heading + 0.0 * noise[5:]).tobytes()
     assert quiet._rng.bit_generator.state == rng.bit_generator.state
+
+
+def test_an_ideal_link_draws_nothing_and_gives_what_drawing_gives():
+    """Without loss, jitter and noise no draw is ever used: none is made, and every delivery, arrival,
+    range and bearing is what the link that draws (as with any of them set) gives."""
+    n = 12
+    rng = np.random.default_rng(8)
+    ideal, drawing = make_link(n, seed=1, latency=0.03, delay=VariableDelay(max=0.1)), make_link(n, seed=1, latency=0.03, delay=VariableDelay(max=0.1))
+    drawing._draws_used = True
+    start = ideal._rng.bit_generator.state
+    for step in range(5):
+        poses = rng.uniform(0, 2, (n, 3))
+        senders = np.arange(n) if step % 2 else np.array([3, 0, 7])
+        a, b = (link.transmissions(senders, poses[:, :2], 0.1 * step, by_receiver=step > 2) for link in (ideal, drawing))
+        assert all(np.asarray(x).tobytes() == np.asarray(y).tobytes() for x, y in zip(a, b))
+        assert all(x.tobytes() == y.tobytes() for x, y in zip(ideal.measure(a.sender, a.receiver, poses), drawing.measure(a.sender, a.receiver, poses)))
+    assert ideal._rng.bit_generator.state == start != drawing._rng.bit_generator.state
+
+
+@pytest.mark.parametrize("settings", [{}, {"loss": 0.3}, {"jitter": 0.05, "latency": 0.02}, {"delay": VariableDelay(max=0.2), "range_noise": 0.1}],
+                         ids=["ideal", "loss", "jitter", "delays and noise"])
+@pytest.mark.parametrize("robots", [40, 500])  # the small and the large swarm take different neighbor searches
+def test_by_receiver_is_the_deliveries_stably_sorted_by_receiver(settings, robots):
+    """by_receiver gives the deliveries (and draws the stream) as the sender slot order does, sorted by
+    receiver, ties in slot order; every robot in order (senders None) is np.arange's slots."""
+    positions = np.random.default_rng(robots).uniform(0, 0.6 * math.sqrt(robots), (robots, 2))
+    for senders in (np.arange(robots), np.array([5, 1, 5, 9, 2]), None):
+        by_slot, by_receiver = make_link(robots, seed=4, **settings), make_link(robots, seed=4, **settings)
+        times = 2.0 if senders is None or len(senders) == robots else np.linspace(1.0, 2.0, len(senders))
+        expected = by_slot.transmissions(np.arange(robots) if senders is None else senders, positions, times)
+        got = by_receiver.transmissions_unchecked(senders, positions, times, by_receiver=True)
+        order = expected.receiver.argsort(kind="stable")
+        assert np.all(np.diff(got.receiver * robots + got.slot) > 0)
+        for name in ("slot", "sender", "receiver", "arrival"):
+            assert getattr(got, name).tobytes() == getattr(expected, name)[order].tobytes(), name
+        assert (got.lost, got.out_of_range) == (expected.lost, expected.out_of_range)
+        assert by_slot._rng.bit_generator.state == by_receiver._rng.bit_generator.state
+
+
+def test_without_jitter_an_arrival_is_the_jittered_sum_with_zero_jitter():
+    """(0 + jitter U + (send time + latency)) + delay with jitter 0, bit for bit, -0.0 included."""
+    delays = [-0.0, 0.0, 0.05, 0.3]
+    positions = np.zeros((4, 2))
+    for send_time in (-0.0, 0.0, 1.7, np.array([0.0, -0.0, 2.5, 0.1])):
+        for latency in (-0.0, 0.0, 0.03):
+            sent = make_link(4, seed=2, latency=latency, delay=delays).transmissions(np.arange(4), positions, send_time)
+            start = (send_time[sent.slot] if isinstance(send_time, np.ndarray) else send_time) + latency
+            expected = 0.0 * np.random.default_rng(2).random(2 * 12)[12:] + start + np.array(delays)[sent.receiver]
+            assert sent.arrival.tobytes() == expected.tobytes()

@@ -271,14 +271,17 @@ def step(robot):
 
 
 @pytest.mark.parametrize("tree", [
+    {"run": {"robots": 8, "duration": 3.0, "seed": 2}},
+    {"run": {"robots": 8, "duration": 3.0, "seed": 2}, "link": {"loss": 0.2}},
     {"run": {"robots": 8, "duration": 3.0, "seed": 2}, "link": {"loss": 0.2, "range_noise": 0.01, "bearing_noise": 0.02}},
     {"run": {"robots": 8, "duration": 3.0, "seed": 2}, "link": {"latency": 0.03, "delay": {"max": 0.25, "variable": True}}},
     {"run": {"robots": 8, "duration": 3.0, "seed": 2, "clock_phase": "random"}, "link": {"delay": {"max": 0.25, "variable": True}}},
-], ids=["aligned", "aligned with delays", "phases with delays"])
+], ids=["ideal", "aligned with loss", "aligned", "aligned with delays", "phases with delays"])
 def test_the_shortcuts_of_aligned_clocks_and_of_no_jitter_give_the_general_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                                                tree: dict) -> None:
     """Aligned clocks step every robot at every point without searching for who steps; without
-    jitter each inbox is sorted by receiver alone. The general search and sort give the same run."""
+    jitter each inbox is sorted by receiver alone, and without noise too a point's one packet batch
+    is scheduled in inbox order, not sorted. The general search and sort give the same run."""
     import swarmrt.drivers.lockstep as lockstep
 
     def recorded(general: bool) -> tuple[list, dict]:
@@ -302,5 +305,26 @@ def test_the_shortcuts_of_aligned_clocks_and_of_no_jitter_give_the_general_run(t
         return order
 
     monkeypatch.setattr(lockstep, "_inbox_order", general_order)
+    monkeypatch.setattr(lockstep, "_batches_in_inbox_order", lambda link: False)
     assert recorded(general=True) == shortcut
     assert any(mixed) == ("clock_phase" in tree["run"])
+
+
+def test_each_delivery_carries_its_own_send_time(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Without jitter a delivery arrives at (send time + latency) + its receiver's delay: in the inbox
+    columns of a point that joins packets sent at several times, send times and arrivals agree row by row."""
+    tree = {"run": {"robots": 8, "duration": 3.0, "seed": 2}, "link": {"latency": 0.03, "delay": {"max": 0.25, "variable": True}}}
+    sim = LockstepSim(make_script(tmp_path, INBOX), validate(tree), Recorder(events_to=None))
+    due = sim._due
+    joined = []
+
+    def checked(point: int, poses: np.ndarray) -> tuple[np.ndarray, ...]:
+        columns = due(point, poses)
+        receivers, _, _, _, sent, arrivals, _ = columns
+        assert arrivals.tobytes() == ((sent + 0.03) + sim.link.receive_delay[receivers]).tobytes()
+        joined.append(np.unique(sent).size > 1)
+        return columns
+
+    monkeypatch.setattr(sim, "_due", checked)
+    sim.run(progress=False)
+    assert any(joined)

@@ -32,12 +32,13 @@ from __future__ import annotations
 import time as wallclock
 from collections import defaultdict
 from dataclasses import dataclass, field
+from operator import itemgetter
 from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
-from swarmrt.config import Config
+from swarmrt.config import Config, LinkConfig
 from swarmrt.drivers.clocks import RobotClocks
 from swarmrt.drivers.collector import fewer_collections
 from swarmrt.drivers.lockstep_workers import RobotWorkers, StepResult, close_group, split_by_x, step_group
@@ -58,7 +59,7 @@ class _Pending:
     receivers: list[np.ndarray] = field(default_factory=list)
     sent: list[float] = field(default_factory=list)
     arrivals: list[np.ndarray] = field(default_factory=list)
-    packets: list[list[Packet | bytes]] = field(default_factory=list)
+    packets: list[tuple[Packet | bytes | int, ...]] = field(default_factory=list)
 
 
 class LockstepSim:
@@ -312,15 +313,16 @@ class LockstepSim:
         sender_list = [i for i, packet in packets.items() if packet is not None]
         if not sender_list:
             return
-        senders = np.array(sender_list, dtype=np.int64)
-        self.counters["sent"] += senders.size
-        out = self.link.transmissions(senders, poses[:, :2], now)
+        senders = None if sender_list == self._robot_rows else np.array(sender_list, dtype=np.intp)  # None: every robot, in order
+        self.counters["sent"] += len(sender_list)
+        out = self.link.transmissions_unchecked(senders, poses[:, :2], now, by_receiver=_batches_in_inbox_order(self.config.link))
         self.counters["lost"] += out.lost
         self.counters["out_of_range"] += out.out_of_range
         if self._robot_workers is not None:
             # Packets by name (sender, step); a worker holds each its robots hear (lockstep_workers).
-            refs = self._robot_workers.sent(sender_list, (self._next_k[senders] - 1).tolist(), [packets[i] for i in sender_list],
-                                            np.bincount(out.slot, minlength=senders.size)).tolist()
+            steps = self._next_k - 1 if senders is None else self._next_k[senders] - 1
+            refs = self._robot_workers.sent(sender_list, steps.tolist(), [packets[i] for i in sender_list],
+                                            np.bincount(out.slot, minlength=len(sender_list))).tolist()
         else:
             # Each sender's packet as its receivers decode it, built by its out-queue (no decoding
             # needed), or its bytes with `decode` (each receiver decodes them, as a live robot does).
@@ -333,7 +335,7 @@ class LockstepSim:
             pending.receivers.append(out.receiver[chosen])
             pending.arrivals.append(out.arrival[chosen])
             pending.sent.append(now)
-            pending.packets.append(list(map(refs.__getitem__, out.slot[chosen].tolist())))
+            pending.packets.append(_picked(refs, out.slot[chosen].tolist()))
 
     def _due(self, point: int, poses: np.ndarray) -> tuple[np.ndarray, ...]:
         """Phase 2: what is delivered at grid point `point`, as columns sorted by receiver, then
@@ -343,22 +345,36 @@ class LockstepSim:
             empty = np.empty(0, dtype=np.int64)
             nothing = np.empty(0)
             return empty, empty, nothing, nothing, nothing, nothing, np.empty(0, dtype=np.int64) if self._robot_workers else []
-        if len(pending.senders) == 1:  # usually (no per-robot delays): nothing to join
+        batches = len(pending.senders)
+        if batches == 1:  # usually (no per-robot delays): nothing to join
             senders, receivers, arrivals, packets = pending.senders[0], pending.receivers[0], pending.arrivals[0], pending.packets[0]
+            sent = np.empty(len(receivers))  # one send time for all, in any order
+            sent.fill(pending.sent[0])  # np.full's wrapper costs as much again
         else:
             senders = np.concatenate(pending.senders)
             receivers = np.concatenate(pending.receivers)
             arrivals = np.concatenate(pending.arrivals)
             packets = [p for chunk in pending.packets for p in chunk]
-        distances, azimuths = self.link.measure(senders, receivers, poses)
-        order = _inbox_order(receivers, arrivals, in_arrival_order=self.config.link.jitter == 0)
-        self.counters["delivered"] += len(order)
-        if len(pending.sent) == 1:  # one send time for all: no need to order them
-            sent = np.full(len(order), pending.sent[0])
-        else:
-            sent = np.repeat(pending.sent, list(map(len, pending.senders)))[order]
-        packets = np.asarray(packets, dtype=np.int64)[order] if self._robot_workers else list(map(packets.__getitem__, order.tolist()))
-        return receivers[order], senders[order], distances[order], azimuths[order], sent, arrivals[order], packets
+            sent = np.repeat(pending.sent, list(map(len, pending.senders)))
+        distances, azimuths = self.link.measure_unchecked(senders, receivers, poses)
+        self.counters["delivered"] += len(receivers)
+        if batches > 1 or not _batches_in_inbox_order(self.config.link):  # else the one batch came in inbox order
+            order = _inbox_order(receivers, arrivals, in_arrival_order=self.config.link.jitter == 0)
+            receivers, senders, distances, azimuths, arrivals = receivers[order], senders[order], distances[order], azimuths[order], arrivals[order]
+            if batches > 1:
+                sent = sent[order]
+            packets = _picked(packets, order.tolist())
+        if self._robot_workers:
+            packets = np.asarray(packets, dtype=np.int64)
+        return receivers, senders, distances, azimuths, sent, arrivals, packets
+
+
+def _batches_in_inbox_order(link: LinkConfig) -> bool:
+    """Whether _schedule asks for each packet batch's deliveries in inbox order (by receiver, then sender
+    slot: transmissions' `by_receiver`), so that a grid point's one batch needs no sort: without jitter a
+    receiver's deliveries of one batch arrive together, and without noise measure's draws add nothing,
+    so its results do not depend on the deliveries' order."""
+    return link.jitter == 0 and link.range_noise == 0 and link.bearing_noise == 0
 
 
 def _inbox_order(receivers: np.ndarray, arrivals: np.ndarray, in_arrival_order: bool) -> np.ndarray:
@@ -369,3 +385,8 @@ def _inbox_order(receivers: np.ndarray, arrivals: np.ndarray, in_arrival_order: 
     if in_arrival_order:
         return receivers.argsort(kind="stable")
     return np.lexsort((arrivals, receivers))
+
+
+def _picked(items: list, indices: list[int]) -> tuple:
+    """The items at `indices` (non-empty), in their order: itemgetter takes them for half of map's cost."""
+    return itemgetter(*indices)(items) if len(indices) > 1 else (items[indices[0]],)
