@@ -169,6 +169,17 @@ static int effect_on(PyObject *local, PyObject *timestamp, PyObject *writer)
     return other <= 0 ? other : CONFLICT;
 }
 
+/* Is `types` a tuple of exactly `count` types, each a tuple type (the named tuples a function builds or checks)? */
+static int tuple_types(PyObject *types, Py_ssize_t count)
+{
+    if (!PyTuple_CheckExact(types) || PyTuple_GET_SIZE(types) != count)
+        return 0;
+    for (Py_ssize_t t = 0; t < count; t++)
+        if (!PyType_Check(PyTuple_GET_ITEM(types, t)) || !PyType_IsSubtype((PyTypeObject *)PyTuple_GET_ITEM(types, t), &PyTuple_Type))
+            return 0;
+    return 1;
+}
+
 /* Is `value` a tuple of at least `size` items? */
 static int tuple_of(PyObject *value, Py_ssize_t size)
 {
@@ -822,11 +833,10 @@ static PyObject *pack_packet(PyObject *module, PyObject *const *args, Py_ssize_t
                                          "send_time: float, types: (Packet, PutRun))");
         return NULL;
     }
-    for (int t = 0; t < 2; t++)
-        if (!PyType_Check(PyTuple_GET_ITEM(args[7], t)) || !PyType_IsSubtype((PyTypeObject *)PyTuple_GET_ITEM(args[7], t), &PyTuple_Type)) {
-            PyErr_SetString(PyExc_TypeError, "pack_packet: types are (Packet, PutRun), tuple types");
-            return NULL;
-        }
+    if (!tuple_types(args[7], 2)) {
+        PyErr_SetString(PyExc_TypeError, "pack_packet: types are (Packet, PutRun), tuple types");
+        return NULL;
+    }
     PyObject *lanes = args[0], *put_lane = args[1], *sender = args[4], *seq = args[5];
     PyTypeObject *packet_type = (PyTypeObject *)PyTuple_GET_ITEM(args[7], 0), *run_type = (PyTypeObject *)PyTuple_GET_ITEM(args[7], 1);
     Py_ssize_t room = PyLong_AsSsize_t(args[2]), run_min = PyLong_AsSsize_t(args[3]);
@@ -1408,11 +1418,10 @@ static PyObject *handle_messages(PyObject *module, PyObject *const *args, Py_ssi
                                          "listeners: dict, receive_other, relay, stats)");
         return NULL;
     }
-    for (int t = 0; t < 4; t++)
-        if (!PyType_Check(PyTuple_GET_ITEM(args[1], t)) || !PyType_IsSubtype((PyTypeObject *)PyTuple_GET_ITEM(args[1], t), &PyTuple_Type)) {
-            PyErr_SetString(PyExc_TypeError, "handle_messages: types are (Broadcast, StigPut, StigQuery, Entry), tuple types");
-            return NULL;
-        }
+    if (!tuple_types(args[1], 4)) {
+        PyErr_SetString(PyExc_TypeError, "handle_messages: types are (Broadcast, StigPut, StigQuery, Entry), tuple types");
+        return NULL;
+    }
     PyObject *accepted = args[0], *types = args[1], *stigmergies = args[2], *make_stigmergy = args[3], *relay = args[6], *stats = args[7];
     Py_ssize_t received = 0;
     for (Py_ssize_t p = 0; p < PyList_GET_SIZE(accepted); p++) {
