@@ -127,6 +127,7 @@ class LockstepSim:
         self._next_at = self.clocks.grid_index(robots, self._next_k)  # and its grid point
         # Aligned clocks: every robot takes its step k at grid point k, so who steps needs no search.
         self._all_step_together = self.clocks.grid == 1
+        self._inbox_ordered_batches = _batches_in_inbox_order(config.link)  # asked of every batch: once
         self._robot_rows = robots.tolist()
         self._world_at = 0  # grid point the world has reached
         self._links: list[np.ndarray] = []  # deliveries since the last frame
@@ -315,7 +316,7 @@ class LockstepSim:
             return
         senders = None if sender_list == self._robot_rows else np.array(sender_list, dtype=np.intp)  # None: every robot, in order
         self.counters["sent"] += len(sender_list)
-        out = self.link.transmissions_unchecked(senders, poses[:, :2], now, by_receiver=_batches_in_inbox_order(self.config.link))
+        out = self.link.transmissions_unchecked(senders, poses[:, :2], now, by_receiver=self._inbox_ordered_batches)
         self.counters["lost"] += out.lost
         self.counters["out_of_range"] += out.out_of_range
         if self._robot_workers is not None:
@@ -358,7 +359,7 @@ class LockstepSim:
             sent = np.repeat(pending.sent, list(map(len, pending.senders)))
         distances, azimuths = self.link.measure_unchecked(senders, receivers, poses)
         self.counters["delivered"] += len(receivers)
-        if batches > 1 or not _batches_in_inbox_order(self.config.link):  # else the one batch came in inbox order
+        if batches > 1 or not self._inbox_ordered_batches:  # else the one batch came in inbox order
             order = _inbox_order(receivers, arrivals, in_arrival_order=self.config.link.jitter == 0)
             receivers, senders, distances, azimuths, arrivals = receivers[order], senders[order], distances[order], azimuths[order], arrivals[order]
             if batches > 1:
